@@ -1,0 +1,33 @@
+"""cellase — discrete fibre-network models of endothelial cells and virtual TFM.
+
+The toolkit's stages talk through :class:`ase.Atoms` carrying a bond topology
+(:mod:`cellase.topology`). Units: µm, nN, nN·µm, kPa.
+
+Examples
+--------
+>>> import cellase
+>>> atoms = cellase.build.endothelial_cell(seed=1)        # doctest: +SKIP
+>>> res = cellase.relax(atoms, area_strain=0.1)           # doctest: +SKIP
+>>> res.residual < 1e-3                                   # doctest: +SKIP
+True
+"""
+
+from __future__ import annotations
+
+from . import build, io, law, materials, topology
+from .relaxation import RelaxResult, relax
+from .topology import summary
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "RelaxResult",
+    "__version__",
+    "build",
+    "io",
+    "law",
+    "materials",
+    "relax",
+    "summary",
+    "topology",
+]

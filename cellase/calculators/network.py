@@ -1,0 +1,169 @@
+"""Vectorised NumPy calculator of a fibre network (energy, forces, sparse Hessian)."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from ase import Atoms
+from ase.calculators.calculator import Calculator, all_changes
+from numpy.typing import NDArray
+
+from .. import law
+from ..topology import TOPOLOGY_KEY, Bonds, get_bonds, get_topology
+
+__all__ = ["NetworkCalculator", "assemble_hessian"]
+
+
+def assemble_hessian(bonds: Bonds, k: NDArray, n_atoms: int) -> sp.csr_matrix:
+    """Global in-plane Hessian from per-bond 2×2 stiffness blocks.
+
+    Parameters
+    ----------
+    bonds : Bonds
+        Resolved bonds (ends ``i``, ``j``).
+    k : ndarray, shape (m, 2, 2)
+        Bond stiffness blocks d²E/dd² [nN/µm].
+    n_atoms : int
+        Number of atoms; the matrix is (2 n_atoms) × (2 n_atoms), DOF ``2 a + c``.
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix
+    """
+    i, j = bonds.i, bonds.j
+    c = np.arange(2)
+    # rows/cols of the four 2×2 blocks of each bond: (i,i) +k, (j,j) +k, (i,j) −k, (j,i) −k
+    ends = [(i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)]
+    rows, cols, vals = [], [], []
+    for a, b, sign in ends:
+        rows.append((2 * a[:, None, None] + c[None, :, None]).repeat(2, axis=2).ravel())
+        cols.append((2 * b[:, None, None] + c[None, None, :]).repeat(2, axis=1).ravel())
+        vals.append((sign * k).ravel())
+    h = sp.coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(2 * n_atoms, 2 * n_atoms),
+    )
+    return h.tocsr()
+
+
+class NetworkCalculator(Calculator):
+    """Energy and forces of a bilinear fibre network, in NumPy.
+
+    Works on any Atoms carrying a cellase topology (:mod:`cellase.topology`).
+    The network lives in the z = 0 plane: z forces are zero and the Hessian
+    covers the in-plane DOFs only.
+
+    Parameters
+    ----------
+    activated : bool
+        Use the bonds' activation (zero-force length ``a r0``); ``False`` uses
+        ``r0`` (the stress-free generated network).
+    convention : {"force-strain", "printed"}, optional
+        Energy convention (:mod:`cellase.law`); default: the Atoms'
+        ``info["cellase_convention"]``, else ``"force-strain"``.
+
+    Examples
+    --------
+    >>> from ase import Atoms
+    >>> from cellase import topology
+    >>> from cellase.calculators import NetworkCalculator
+    >>> atoms = Atoms(positions=[[0, 0, 0], [1.1, 0, 0]])
+    >>> _ = topology.set_bonds(atoms, [0], [1], "cortex", r0=[1.0], k_t=10.0, k_c=1.0)
+    >>> atoms.calc = NetworkCalculator()
+    >>> round(atoms.get_potential_energy(), 12)
+    0.05
+    >>> atoms.get_forces()[1].round(12).tolist()    # T = K ε = 1 nN pulling back
+    [-1.0, 0.0, 0.0]
+    """
+
+    implemented_properties = ["energy", "free_energy", "energies", "forces"]
+    default_parameters = {"activated": True, "convention": None}
+    nolabel = True
+
+    def __init__(self, activated: bool = True, convention: str | None = None, **kwargs):
+        if convention is not None:
+            law.check_convention(convention)
+        super().__init__(activated=activated, convention=convention, **kwargs)
+        self._bond_cache: tuple | None = None
+        self._topology_used = None
+
+    # -- state ---------------------------------------------------------------
+    def check_state(self, atoms: Atoms, tol: float = 1e-15) -> list[str]:
+        changes = super().check_state(atoms, tol)
+        if atoms.info.get(TOPOLOGY_KEY) is not self._topology_used:
+            changes.append("topology")
+        return changes
+
+    def convention_for(self, atoms: Atoms) -> str:
+        """The energy convention used for *atoms*."""
+        conv = self.parameters.convention or atoms.info.get("cellase_convention", "force-strain")
+        return law.check_convention(conv)
+
+    def bonds(self, atoms: Atoms) -> Bonds:
+        """Resolved bonds of *atoms*, cached while topology and node ids are unchanged."""
+        topo = get_topology(atoms)
+        ids = atoms.arrays["node_id"]
+        cache = self._bond_cache
+        if cache is not None and cache[0] is topo and np.array_equal(cache[1], ids):
+            return cache[2]
+        bonds = get_bonds(atoms)
+        self._bond_cache = (topo, ids.copy(), bonds)
+        return bonds
+
+    def _law_args(self, atoms: Atoms, positions: NDArray):
+        b = self.bonds(atoms)
+        d = positions[b.j, :2] - positions[b.i, :2]
+        return b, d, (b.r_a(self.parameters.activated), b.k_t, b.k_c, self.convention_for(atoms))
+
+    # -- ASE protocol ----------------------------------------------------------
+    def calculate(self, atoms=None, properties=("energy",), system_changes=all_changes):
+        super().calculate(atoms, properties, system_changes)
+        atoms = self.atoms
+        pos = atoms.get_positions()
+        b, d, args = self._law_args(atoms, pos)
+        e_bond = law.energy(d, *args)
+        f_j = law.forces(d, *args)
+        n = len(atoms)
+        f = np.zeros((n, 3))
+        for c in range(2):
+            f[:, c] = np.bincount(b.j, f_j[:, c], n) - np.bincount(b.i, f_j[:, c], n)
+        # per-atom energies: half of each bond's energy to each end
+        e_atom = 0.5 * (np.bincount(b.i, e_bond, n) + np.bincount(b.j, e_bond, n))
+        energy = float(e_bond.sum())
+        self.results = {
+            "energy": energy,
+            "free_energy": energy,
+            "energies": e_atom,
+            "forces": f,
+        }
+        self._topology_used = atoms.info.get(TOPOLOGY_KEY)
+
+    def get_bond_energies(self, atoms: Atoms | None = None) -> NDArray:
+        """Energy of each bond [nN·µm], in :func:`cellase.topology.get_bonds` order."""
+        atoms = atoms if atoms is not None else self.atoms
+        _, d, args = self._law_args(atoms, atoms.get_positions())
+        return law.energy(d, *args)
+
+    def get_bond_tensions(self, atoms: Atoms | None = None) -> NDArray:
+        """Tension of each bond [nN] (positive when stretched), in get_bonds order."""
+        atoms = atoms if atoms is not None else self.atoms
+        b, d, (r_a, k_t, k_c, conv) = self._law_args(atoms, atoms.get_positions())
+        return law.tension(np.linalg.norm(d, axis=1), r_a, k_t, k_c, conv)[0]
+
+    def get_hessian(self, atoms: Atoms | None = None, modified: bool = False) -> sp.csr_matrix:
+        """Sparse in-plane Hessian d²E/dx² [nN/µm], shape (2n, 2n), DOF ``2 a + c``.
+
+        Parameters
+        ----------
+        atoms : ase.Atoms, optional
+            Default: the last Atoms calculated.
+        modified : bool
+            Drop the negative geometric stiffness of compressed bonds (positive
+            semi-definite result; see :func:`cellase.law.bond_stiffness`).
+        """
+        atoms = atoms if atoms is not None else self.atoms
+        if atoms is None:
+            raise ValueError("get_hessian needs Atoms (none calculated yet)")
+        b, d, args = self._law_args(atoms, atoms.get_positions())
+        k = law.bond_stiffness(d, *args, modified=modified)
+        return assemble_hessian(b, k, len(atoms))

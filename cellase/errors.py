@@ -1,0 +1,39 @@
+"""Exceptions raised by cellase.
+
+Every exception names the offending value and what would be valid. They derive
+from the built-in exception a caller would naturally catch (``ValueError`` for
+bad values, ``KeyError`` for unknown keys) so that generic code keeps working.
+"""
+
+from __future__ import annotations
+
+
+class CellaseError(Exception):
+    """Base class of every error raised by cellase."""
+
+
+class ParameterError(CellaseError, ValueError):
+    """A parameter value is out of range, of the wrong type, or NaN."""
+
+
+class UnknownParameterError(CellaseError, KeyError):
+    """An input names a parameter that does not exist."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0]) if self.args else ""
+
+
+class GeometryError(CellaseError, ValueError):
+    """A geometric input is invalid (non-convex polygon, nucleus outside the cell, ...)."""
+
+
+class TopologyError(CellaseError, ValueError):
+    """Bond topology is missing, inconsistent or degenerate."""
+
+
+class ConvergenceError(CellaseError, RuntimeError):
+    """A solver did not reach the requested tolerance."""
+
+
+class FileFormatError(CellaseError, ValueError):
+    """A file is not a cellase network file, is damaged, or has an unknown format version."""

@@ -1,0 +1,209 @@
+"""The cell boundary value problem (SPEC §4): activate, displace the FAs, relax."""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from ase import Atoms
+from ase.constraints import FixAtoms
+from numpy.typing import NDArray
+
+from .calculators import NetworkCalculator
+from .errors import ConvergenceError, ParameterError, TopologyError
+from .optimize import Newton
+from .topology import get_topology
+
+__all__ = ["ENGINES", "RelaxResult", "fa_stretch", "prepare", "relax"]
+
+#: Engines accepted by :func:`relax`.
+ENGINES: tuple[str, ...] = ("newton", "fire", "lbfgs")
+
+
+@dataclass
+class RelaxResult:
+    """Outcome of :func:`relax`.
+
+    Attributes
+    ----------
+    atoms : ase.Atoms
+        The relaxed network (a copy; the input is untouched), with its
+        calculator attached and the FA nodes held by ``FixAtoms``.
+    fa_indices : ndarray of int
+        Atom indices of the FA nodes (row order of ``fa_forces``).
+    fa_forces : ndarray, shape (n_FA, 2)
+        Force the network exerts on each FA node [nN] (the pull that the
+        substrate must resist; minus the support reaction). Sums to zero
+        net force and torque at equilibrium.
+    residual : float
+        2-norm of the forces on all free nodes [nN].
+    n_iter : int
+        Optimiser iterations.
+    wall_time : float
+        Seconds spent relaxing.
+    converged : bool
+        ``residual < fmax``.
+    energy : float
+        Network energy at the minimum [nN·µm].
+    area_strain : float
+        The substrate area strain of the load case.
+    engine : str
+        The engine used.
+    """
+
+    atoms: Atoms
+    fa_indices: NDArray
+    fa_forces: NDArray
+    residual: float
+    n_iter: int
+    wall_time: float
+    converged: bool
+    energy: float
+    area_strain: float
+    engine: str
+
+    def __repr__(self) -> str:
+        return (
+            f"RelaxResult(engine={self.engine!r}, area_strain={self.area_strain:g}, "
+            f"n_fa={len(self.fa_indices)}, residual={self.residual:.3e} nN, "
+            f"n_iter={self.n_iter}, wall_time={self.wall_time:.3f} s, "
+            f"converged={self.converged})"
+        )
+
+    @property
+    def mean_fa_force(self) -> float:
+        """Mean FA force magnitude [nN]."""
+        return float(np.mean(np.linalg.norm(self.fa_forces, axis=1)))
+
+
+def fa_stretch(area_strain: float) -> float:
+    """Linear stretch ``√(1 + ε_A)`` of an equibiaxial area strain ε_A."""
+    eps = float(area_strain)
+    if not math.isfinite(eps) or eps <= -1.0:
+        raise ParameterError(f"area_strain = {area_strain!r} must be a finite number > -1")
+    return math.sqrt(1.0 + eps)
+
+
+def prepare(atoms: Atoms, area_strain: float = 0.0) -> Atoms:
+    """The initial state of the cell problem, as a new Atoms.
+
+    Every node is mapped affinely from its reference position X to
+    ``√(1 + ε_A) X`` — the equibiaxial substrate stretch about the origin of
+    the cell's frame (the generators put the membrane polygon's area centroid
+    at the origin) — so the FA nodes carry their prescribed displacement
+    ``u₀ = (√(1 + ε_A) − 1) X`` (SPEC §4), and they are held there by
+    ``FixAtoms``. Activation is switched on by the calculator attached
+    (:class:`~cellase.calculators.NetworkCalculator` with ``activated=True``).
+    """
+    stretch = fa_stretch(area_strain)
+    get_topology(atoms)  # raises a clear error for Atoms without bonds
+    if "fa" not in atoms.arrays or not np.any(atoms.arrays["fa"]):
+        raise TopologyError("the network has no FA nodes (atoms.arrays['fa']): nothing holds it")
+    out = atoms.copy()
+    ref = np.asarray(out.arrays["reference"], float)
+    out.set_constraint()
+    out.set_positions(stretch * ref, apply_constraint=False)
+    out.set_constraint(FixAtoms(mask=np.asarray(out.arrays["fa"], bool)))
+    return out
+
+
+def _free_residual(atoms: Atoms) -> float:
+    return float(np.linalg.norm(atoms.get_forces()[:, :2]))
+
+
+def relax(
+    atoms: Atoms,
+    area_strain: float = 0.0,
+    engine: str = "newton",
+    fmax: float = 1e-3,
+    steps: int | None = None,
+    *,
+    convention: str | None = None,
+    logfile: str | None = None,
+    raise_on_failure: bool = False,
+) -> RelaxResult:
+    """Relax an activated cell network on prescribed FA displacements.
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        A network from :mod:`cellase.build` (not modified).
+    area_strain : float
+        Equibiaxial substrate area strain ε_A: 0.0 or 0.1 in SPEC §4 (any
+        value > -1). FAs are displaced by ``(√(1 + ε_A) − 1) X`` about the
+        origin of the cell's frame (see :func:`prepare`).
+    engine : {"newton", "fire", "lbfgs"}
+        ``"newton"``: :class:`cellase.optimize.Newton` (exact, fast).
+        ``"fire"``, ``"lbfgs"``: ASE's optimisers on the same calculator.
+    fmax : float
+        Tolerance on the 2-norm of the forces on all free nodes [nN]
+        (stricter than ASE's largest-atom-force criterion; LAMMPS' ``ftol``).
+        The default 1e-3 nN is the reference's 1 pN.
+    steps : int, optional
+        Iteration cap (default 200 for Newton, 10⁶ for FIRE/LBFGS).
+    convention : {"force-strain", "printed"}, optional
+        Energy convention; default: the network's own.
+    logfile : str, optional
+        Optimiser log ("-" for stdout).
+    raise_on_failure : bool
+        Raise :class:`~cellase.errors.ConvergenceError` instead of warning
+        when ``fmax`` is not reached.
+
+    Returns
+    -------
+    RelaxResult
+
+    Examples
+    --------
+    >>> import cellase
+    >>> cell = cellase.build.endothelial_cell(seed=3)              # doctest: +SKIP
+    >>> res = cellase.relax(cell, area_strain=0.1, fmax=1e-9)      # doctest: +SKIP
+    >>> res.converged, res.fa_forces.sum(axis=0).round(6)          # doctest: +SKIP
+    (True, array([0., 0.]))
+    """
+    if engine not in ENGINES:
+        raise ParameterError(f"engine {engine!r} is not known; valid: {', '.join(ENGINES)}")
+    if not (isinstance(fmax, int | float) and fmax > 0):
+        raise ParameterError(f"fmax = {fmax!r} must be a positive force [nN]")
+    work = prepare(atoms, area_strain)
+    work.calc = NetworkCalculator(activated=True, convention=convention)
+
+    t0 = time.perf_counter()
+    if engine == "newton":
+        opt = Newton(work, logfile=logfile, norm="l2")
+        opt.run(fmax=fmax, steps=200 if steps is None else steps)
+    else:
+        from ase.optimize import FIRE, LBFGS
+
+        opt = (FIRE if engine == "fire" else LBFGS)(work, logfile=logfile)
+        for _ in opt.irun(fmax=0.0, steps=10**6 if steps is None else steps):
+            if _free_residual(work) < fmax:
+                break
+    wall = time.perf_counter() - t0
+
+    residual = _free_residual(work)
+    converged = residual < fmax
+    if not converged:
+        msg = (
+            f"relax(engine={engine!r}) stopped after {opt.nsteps} iterations at a residual of "
+            f"{residual:.3e} nN > fmax = {fmax:g} nN"
+        )
+        if raise_on_failure:
+            raise ConvergenceError(msg)
+        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    fa_idx = np.flatnonzero(work.arrays["fa"])
+    return RelaxResult(
+        atoms=work,
+        fa_indices=fa_idx,
+        fa_forces=work.get_forces(apply_constraint=False)[fa_idx, :2].copy(),
+        residual=residual,
+        n_iter=int(opt.nsteps),
+        wall_time=wall,
+        converged=converged,
+        energy=float(work.get_potential_energy()),
+        area_strain=float(area_strain),
+        engine=engine,
+    )
