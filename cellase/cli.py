@@ -1,0 +1,145 @@
+"""The ``cellase`` command.
+
+``cellase relax [INPUT.toml]`` builds a cell from an input file (default: the
+shipped HUVEC input), relaxes it under activation at the requested substrate
+area strains and prints a summary; ``cellase info`` reports versions.
+
+Examples
+--------
+.. code-block:: console
+
+    $ cellase relax inputs/huvec.toml --seed 1 --area-strain 0 0.1 --out relaxed
+    $ cellase relax --set min_fibre_length=0 --set fibres.cortex.K_t=37.8
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tomllib
+from collections.abc import Sequence
+from pathlib import Path
+
+from .errors import CellaseError
+
+__all__ = ["main"]
+
+
+def _parse_set(items: Sequence[str]) -> dict:
+    """``key=value`` pairs; values are parsed as TOML (numbers, strings, lists)."""
+    out = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key.strip():
+            raise CellaseError(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            value = tomllib.loads(f"v = {raw}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw  # a bare word: keep as a string
+        out[key.strip()] = value
+    return out
+
+
+def _cmd_relax(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from . import io
+    from .build import endothelial_cell
+    from .materials import load_params
+    from .relaxation import relax
+    from .topology import format_summary, summary
+
+    params = load_params(args.input, overrides=_parse_set(args.set))
+    cell = endothelial_cell(params=params, seed=args.seed)
+    info = summary(cell)
+    print(f"cellase relax: {params.source} (seed {args.seed})")
+    print(format_summary(info))
+    out_dir = Path(args.out) if args.out else None
+    if out_dir:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        io.write(out_dir / "cell.h5", cell)
+    rows = []
+    for eps in args.area_strain:
+        res = relax(cell, area_strain=eps, engine=args.engine, fmax=args.fmax)
+        f = np.linalg.norm(res.fa_forces, axis=1)
+        row = {
+            "area_strain": eps,
+            "engine": args.engine,
+            "converged": res.converged,
+            "residual_nN": res.residual,
+            "n_iter": res.n_iter,
+            "wall_time_s": res.wall_time,
+            "energy_nN_um": res.energy,
+            "mean_fa_force_nN": float(f.mean()),
+            "max_fa_force_nN": float(f.max()),
+            "total_fa_force_nN": float(f.sum()),
+        }
+        rows.append(row)
+        print(
+            f"area strain {eps:>5.3g}: residual {res.residual:.2e} nN after {res.n_iter} "
+            f"iterations ({res.wall_time:.2f} s); FA force mean {row['mean_fa_force_nN']:.3f} nN, "
+            f"max {row['max_fa_force_nN']:.3f} nN, total {row['total_fa_force_nN']:.1f} nN"
+            + ("" if res.converged else "  [NOT CONVERGED]")
+        )
+        if out_dir:
+            io.write(out_dir / f"relaxed_{eps:g}.h5", res.atoms)
+    if out_dir:
+        (out_dir / "summary.json").write_text(
+            json.dumps({"network": info, "runs": rows}, indent=2) + "\n"
+        )
+        print(f"written: {out_dir}/")
+    return 0 if all(r["converged"] for r in rows) else 3
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    import importlib.metadata as md
+    import platform
+
+    from . import __version__
+
+    print(f"cellase {__version__} on Python {platform.python_version()} ({platform.machine()})")
+    for pkg in ("ase", "numpy", "scipy", "shapely", "h5py", "matplotlib", "MDAnalysis", "lammps"):
+        try:
+            print(f"  {pkg:<11} {md.version(pkg)}")
+        except md.PackageNotFoundError:
+            print(f"  {pkg:<11} not installed")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``cellase`` command."""
+    parser = argparse.ArgumentParser(
+        prog="cellase", description="Discrete network models of cells and virtual TFM."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("relax", help="build a cell from an input file and relax it")
+    p.add_argument("input", nargs="?", default=None, help="TOML input (default: shipped HUVEC)")
+    p.add_argument("--seed", type=int, default=0, help="network seed (default 0)")
+    p.add_argument(
+        "--area-strain", type=float, nargs="+", default=[0.0, 0.1],
+        help="substrate area strains to relax at (default: 0 0.1)",
+    )
+    p.add_argument("--engine", default="newton", help="newton (default), fire or lbfgs")
+    p.add_argument("--fmax", type=float, default=1e-3, help="force tolerance, nN (2-norm)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a parameter (repeatable), e.g. --set min_fibre_length=0")
+    p.add_argument("--out", default=None, help="folder for cell.h5, relaxed_*.h5, summary.json")
+    p.set_defaults(func=_cmd_relax)
+    p = sub.add_parser("info", help="versions of cellase and its dependencies")
+    p.set_defaults(func=_cmd_info)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``cellase`` command; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (CellaseError, FileNotFoundError) as exc:
+        print(f"cellase: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,204 @@
+"""cellase.relax: the cell boundary value problem (SPEC §4)."""
+
+import math
+
+import numpy as np
+import pytest
+from ase import Atoms
+from ase.constraints import FixAtoms
+from ase.optimize import FIRE, LBFGS
+
+import cellase
+from cellase.calculators import NetworkCalculator
+from cellase.errors import ConvergenceError, ParameterError, TopologyError
+from cellase.optimize import Newton
+
+#: a small cell (≈ 560 nodes) for the slower cross-checks
+SMALL = {
+    "membrane.polygon": [[0, 0], [45, 0], [50, 30], [20, 45], [-5, 25]],
+    "n_fa_range": [40, 50],
+    "n_ventral_range": [6, 8],
+    "ventral_min_length": 20.0,
+    "n_perinuclear_range": [3, 4],
+    "perinuclear_min_length": 20.0,
+    "semi_major_range": [5.0, 6.0],
+    "semi_minor_range": [3.0, 4.0],
+    "nucleus_clearance": 4.0,
+}
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return cellase.build.endothelial_cell(seed=1)
+
+
+@pytest.fixture(scope="module")
+def relaxed(cell):
+    return {eps: cellase.relax(cell, area_strain=eps, fmax=1e-9) for eps in (0.0, 0.1)}
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.1])
+def test_default_cell_reaches_1e9_nN(relaxed, eps):
+    res = relaxed[eps]
+    assert res.converged
+    assert res.residual < 1e-9
+    free = ~res.atoms.arrays["fa"]
+    f = res.atoms.get_forces(apply_constraint=False)[free, :2]
+    assert np.linalg.norm(f) == pytest.approx(res.residual, rel=1e-12, abs=1e-15)
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.1])
+def test_fa_reactions_balance(relaxed, eps):
+    """On fixed FAs the reactions carry zero net force and zero net torque."""
+    res = relaxed[eps]
+    f = res.fa_forces
+    x = res.atoms.positions[res.fa_indices, :2]
+    scale = np.linalg.norm(f, axis=1).sum()
+    torque = x[:, 0] * f[:, 1] - x[:, 1] * f[:, 0]
+    assert np.linalg.norm(f.sum(axis=0)) < 1e-9 * scale
+    assert abs(torque.sum()) < 1e-9 * np.abs(torque).sum()
+    # a contractile cell pulls its FAs inwards: Σ x·f < 0
+    assert np.sum(x * f) < 0
+
+
+def test_load_cases_prescribe_fa_displacement(cell, relaxed):
+    fa = cell.arrays["fa"]
+    x_ref = cell.arrays["reference"][fa]
+    np.testing.assert_array_equal(relaxed[0.0].atoms.positions[fa], x_ref)
+    np.testing.assert_allclose(
+        relaxed[0.1].atoms.positions[fa], math.sqrt(1.1) * x_ref, rtol=0, atol=1e-12
+    )
+    # the substrate stretch raises the FA forces
+    assert relaxed[0.1].mean_fa_force > relaxed[0.0].mean_fa_force
+
+
+def test_relax_leaves_input_untouched(cell):
+    before = cell.positions.copy()
+    cellase.relax(cell, area_strain=0.1, fmax=1e-3)
+    np.testing.assert_array_equal(cell.positions, before)
+    assert cell.constraints == []
+    assert cell.calc is None
+
+
+def test_relaxed_state_is_a_minimum(relaxed):
+    """Newton's end point: exact Hessian restricted to free DOFs is positive semi-definite."""
+    atoms = relaxed[0.1].atoms
+    free = np.flatnonzero(~np.repeat(atoms.arrays["fa"], 2))
+    h = atoms.calc.get_hessian(atoms)[free][:, free]
+    from scipy.sparse.linalg import eigsh
+
+    lam = eigsh(h, k=1, sigma=-1e-3, which="LM", return_eigenvectors=False)
+    assert lam.min() > -1e-8
+
+
+def delaunay_network(seed=7, n=80, activation=0.9):
+    """A triangulated (rigid) random network: its minimum is unique."""
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, 20, (n, 2))
+    edges = {tuple(sorted((s[a], s[b]))) for s in Delaunay(pts).simplices
+             for a, b in ((0, 1), (1, 2), (0, 2))}
+    e = np.array(sorted(edges))
+    atoms = Atoms(positions=np.c_[pts, np.zeros(n)])
+    cellase.topology.set_bonds(atoms, e[:, 0], e[:, 1], "cortex",
+                               activation=rng.uniform(activation, 1.0, len(e)),
+                               k_t=29.1, k_c=2.91)
+    return atoms
+
+
+@pytest.mark.parametrize("optimizer", [LBFGS, FIRE])
+def test_ase_optimisers_find_newtons_minimum(optimizer):
+    """Same start, same minimum: positions agree to 1e-6 µm on a rigid network."""
+    atoms = delaunay_network()
+    held = np.arange(0, 80, 4)
+    atoms.set_constraint(FixAtoms(indices=held))
+    ref = atoms.copy()
+    ref.calc = NetworkCalculator()
+    assert Newton(ref, norm="l2").run(fmax=1e-11, steps=100)
+    atoms.calc = NetworkCalculator()
+    assert optimizer(atoms, logfile=None).run(fmax=1e-9, steps=20000)
+    assert np.abs(atoms.positions - ref.positions).max() < 1e-6
+
+
+def test_ase_lbfgs_agrees_with_newton_on_a_cell():
+    """On a cell, energy and FA forces agree with Newton's.
+
+    FA-free cortex pockets that the soft membrane cannot tension relax to
+    zero strain and become floppy (degree-3 networks without tension are
+    mechanisms: zero Hessian eigenvalues at Newton's minimum), so node
+    positions there are not unique; the energy and the FA forces are. The
+    ASE run starts from a small random perturbation of Newton's minimum.
+    (FIRE needs > 20,000 steps here: it is checked on the rigid network.)
+    """
+    cell = cellase.build.endothelial_cell(params=SMALL, seed=2)
+    ref = cellase.relax(cell, area_strain=0.1, fmax=1e-11)
+    atoms = ref.atoms.copy()
+    atoms.calc = NetworkCalculator()
+    free = ~atoms.arrays["fa"]
+    rng = np.random.default_rng(0)
+    pos = atoms.get_positions()
+    pos[free, :2] += rng.normal(scale=0.01, size=(free.sum(), 2))
+    atoms.set_positions(pos)
+    assert LBFGS(atoms, logfile=None).run(fmax=1e-6, steps=20000)
+    f = atoms.get_forces(apply_constraint=False)[ref.fa_indices, :2]
+    assert atoms.get_potential_energy() == pytest.approx(ref.energy, rel=1e-10)
+    np.testing.assert_allclose(f, ref.fa_forces, atol=1e-5)
+
+
+@pytest.mark.parametrize("engine", ["lbfgs", "fire"])
+def test_relax_engines_reach_tolerance(engine):
+    cell = cellase.build.endothelial_cell(params=SMALL, seed=3)
+    res = cellase.relax(cell, area_strain=0.0, engine=engine, fmax=0.05)
+    assert res.converged and res.residual < 0.05
+    assert res.engine == engine
+
+
+def test_newton_honours_fixatoms_on_a_random_network():
+    atoms = delaunay_network(activation=0.9)
+    held = np.arange(0, 80, 5)
+    atoms.set_constraint(FixAtoms(indices=held))
+    atoms.calc = NetworkCalculator()
+    before = atoms.positions[held].copy()
+    assert Newton(atoms, norm="l2").run(fmax=1e-10, steps=100)
+    np.testing.assert_array_equal(atoms.positions[held], before)
+    assert np.all(atoms.positions[:, 2] == 0.0)
+
+
+def test_printed_convention_changes_forces(cell):
+    fs = cellase.relax(cell, fmax=1e-6)
+    pr = cellase.relax(cell, fmax=1e-6, convention="printed")
+    assert pr.converged and fs.converged
+    assert not np.allclose(fs.fa_forces, pr.fa_forces)
+
+
+@pytest.mark.parametrize(
+    "kwargs, exc, match",
+    [
+        ({"area_strain": -1.0}, ParameterError, "area_strain"),
+        ({"area_strain": float("nan")}, ParameterError, "area_strain"),
+        ({"engine": "cg"}, ParameterError, "newton"),
+        ({"fmax": 0.0}, ParameterError, "fmax"),
+        ({"convention": "linear"}, ParameterError, "force-strain"),
+    ],
+)
+def test_bad_arguments(cell, kwargs, exc, match):
+    with pytest.raises(exc, match=match):
+        cellase.relax(cell, **kwargs)
+
+
+def test_atoms_without_bonds_or_fas():
+    with pytest.raises(TopologyError, match="no cellase bond topology"):
+        cellase.relax(Atoms(positions=[[0, 0, 0]]))
+    atoms = Atoms(positions=[[0, 0, 0], [1, 0, 0]])
+    cellase.topology.set_bonds(atoms, [0], [1], "cortex", k_t=1.0, k_c=0.1)
+    with pytest.raises(TopologyError, match="no FA"):
+        cellase.relax(atoms)
+
+
+def test_non_convergence_is_reported(cell):
+    with pytest.warns(RuntimeWarning, match="stopped after 2 iterations"):
+        res = cellase.relax(cell, fmax=1e-9, steps=2)
+    assert not res.converged
+    with pytest.raises(ConvergenceError, match="fmax"):
+        cellase.relax(cell, fmax=1e-9, steps=2, raise_on_failure=True)
