@@ -6,10 +6,10 @@ The toolkit's stages talk through :class:`ase.Atoms` carrying a bond topology
 Examples
 --------
 >>> import cellase
->>> atoms = cellase.build.endothelial_cell(seed=1)        # doctest: +SKIP
->>> res = cellase.relax(atoms, area_strain=0.1)           # doctest: +SKIP
->>> res.residual < 1e-3                                   # doctest: +SKIP
-True
+>>> atoms = cellase.build.endothelial_cell(seed=1)
+>>> res = cellase.relax(atoms, area_strain=0.1)
+>>> res.converged, res.residual < 1e-3
+(True, True)
 """
 
 from __future__ import annotations

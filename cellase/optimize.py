@@ -127,10 +127,10 @@ class Newton(Optimizer):
     --------
     >>> from ase.constraints import FixAtoms
     >>> import cellase
-    >>> atoms = cellase.build.endothelial_cell(seed=1)        # doctest: +SKIP
-    >>> atoms.calc = cellase.calculators.NetworkCalculator()  # doctest: +SKIP
-    >>> atoms.set_constraint(FixAtoms(mask=atoms.arrays["fa"]))  # doctest: +SKIP
-    >>> Newton(atoms, logfile=None).run(fmax=1e-9)             # doctest: +SKIP
+    >>> atoms = cellase.build.endothelial_cell(seed=1)
+    >>> atoms.calc = cellase.calculators.NetworkCalculator()
+    >>> atoms.set_constraint(FixAtoms(mask=atoms.arrays["fa"]))
+    >>> Newton(atoms, logfile=None, norm="l2").run(fmax=1e-9)
     True
     """
 

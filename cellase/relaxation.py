@@ -158,11 +158,11 @@ def relax(
 
     Examples
     --------
-    >>> import cellase
-    >>> cell = cellase.build.endothelial_cell(seed=3)              # doctest: +SKIP
-    >>> res = cellase.relax(cell, area_strain=0.1, fmax=1e-9)      # doctest: +SKIP
-    >>> res.converged, res.fa_forces.sum(axis=0).round(6)          # doctest: +SKIP
-    (True, array([0., 0.]))
+    >>> import numpy as np, cellase
+    >>> cell = cellase.build.endothelial_cell(seed=3)
+    >>> res = cellase.relax(cell, area_strain=0.1, fmax=1e-9)
+    >>> res.converged, bool(np.abs(res.fa_forces.sum(axis=0)).max() < 1e-9)
+    (True, True)
     """
     if engine not in ENGINES:
         raise ParameterError(f"engine {engine!r} is not known; valid: {', '.join(ENGINES)}")

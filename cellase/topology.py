@@ -28,6 +28,7 @@ Examples
 >>> atoms = Atoms(positions=[[0, 0, 0], [1, 0, 0], [2, 0, 0]])
 >>> topology.set_bonds(atoms, i=[0, 1], j=[1, 2], fibre_class="cortex",
 ...                    r0=[1.0, 1.0], activation=0.95, k_t=29.1, k_c=2.91)
+Topology(2 bonds: cortex=2)
 >>> del atoms[0]
 >>> b = topology.get_bonds(atoms)
 >>> b.i.tolist(), b.j.tolist()
@@ -352,10 +353,12 @@ def update_bonds(atoms: Atoms, **values: ArrayLike) -> Topology:
 
     Examples
     --------
-    >>> from cellase.build import endothelial_cell      # doctest: +SKIP
-    >>> atoms = endothelial_cell(seed=1)                 # doctest: +SKIP
-    >>> b = get_bonds(atoms)                             # doctest: +SKIP
-    >>> update_bonds(atoms, k_t=1.1 * b.k_t)             # doctest: +SKIP
+    >>> from cellase.build import endothelial_cell
+    >>> atoms = endothelial_cell(seed=1)
+    >>> b = get_bonds(atoms)
+    >>> _ = update_bonds(atoms, k_t=1.1 * b.k_t)
+    >>> bool(np.allclose(get_bonds(atoms).k_t, 1.1 * b.k_t))
+    True
     """
     unknown = set(values) - set(_BOND_VALUE_FIELDS)
     if unknown:
@@ -387,9 +390,9 @@ def summary(atoms: Atoms) -> dict[str, Any]:
     Examples
     --------
     >>> import cellase
-    >>> s = cellase.summary(cellase.build.endothelial_cell(seed=1))  # doctest: +SKIP
-    >>> s["fibres"]["ventral_sf"]                                    # doctest: +SKIP
-    37
+    >>> s = cellase.summary(cellase.build.endothelial_cell(seed=1))
+    >>> s["n_fa"], s["fibres"]["ventral_sf"], s["fibres"]["perinuclear_sf"]
+    (264, 35, 17)
     """
     b = get_bonds(atoms)
     fibres: dict[str, int] = {}

@@ -525,7 +525,8 @@ _LAMMPS_SCRIPT = textwrap.dedent(
 
 
 def test_lammps_reads_data_file(tmp_path):
-    pytest.importorskip("lammps")
+    # LAMMPS becomes a dependency with the LAMMPS engine; until then it is optional
+    pytest.importorskip("lammps", reason="the optional lammps wheel is not installed")
     atoms = make_network(24)
     p = tmp_path / "cell.data"
     io.write_lammps_data(p, atoms, fa_type=True)
@@ -533,8 +534,7 @@ def test_lammps_reads_data_file(tmp_path):
         [sys.executable, "-c", _LAMMPS_SCRIPT.format(path=p)],
         capture_output=True, text=True, timeout=120,
     )
-    if res.returncode != 0:
-        pytest.skip(f"LAMMPS not usable here: {res.stderr.strip()[-300:]}")
+    assert res.returncode == 0, res.stderr[-2000:]
     natoms, nbonds, typ, mol = json.loads(res.stdout.strip().splitlines()[-1])
     assert natoms == len(atoms) and nbonds == len(get_bonds(atoms))
     assert typ == np.where(atoms.arrays["fa"], 4, atoms.arrays["node_kind"] + 1).tolist()
