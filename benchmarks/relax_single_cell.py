@@ -4,13 +4,14 @@ Builds random HUVEC networks (``cellase.build.endothelial_cell``) and solves
 the cell boundary value problem (activated fibres, FA nodes held at their
 prescribed displacement) for the two load cases of SPEC §4 (substrate area
 strain 0 and 0.1) with three engines: cellase's sparse Newton and ASE's FIRE
-and LBFGS on the same :class:`cellase.calculators.NetworkCalculator`.
+and LBFGSLineSearch (what ``cellase.relax(engine="lbfgs")`` uses) on the same
+:class:`cellase.calculators.NetworkCalculator`.
 
 Printed (Markdown):
 
 1. Solver table: iterations and wall time to reach a free-force 2-norm of
    1 pN (1e-3 nN, the reference's criterion) and 1e-9 nN, for the raw Voronoi
-   network (``min_fibre_length = 0``) and the default one (0.5 µm).
+   network (``min_fibre_length = 0``) and the default one (the shipped input's value).
 2. Agreement: distance of the FIRE/LBFGS states to Newton's minimum.
 3. Minimum-fibre-length study: network size, Newton cost and how aggregate
    FA traction measures differ from the raw network of the same seed.
@@ -49,21 +50,22 @@ import ase  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 from ase import Atoms  # noqa: E402
-from ase.optimize import FIRE, LBFGS  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 import cellase  # noqa: E402
 from cellase.calculators import NetworkCalculator  # noqa: E402
+from cellase.materials import load_params  # noqa: E402
 from cellase.optimize import Newton  # noqa: E402
-from cellase.relaxation import prepare  # noqa: E402
+from cellase.relaxation import ase_optimizer, prepare  # noqa: E402
 
 LOOSE = 1e-3  # nN: the reference's 1 pN on the global force 2-norm
 TIGHT = 1e-9  # nN
 LOAD_CASES = (0.0, 0.1)  # substrate area strain (SPEC §4)
-RAW, DEFAULT = 0.0, 0.5  # min_fibre_length of the raw and the default network [µm]
+RAW = 0.0  # min_fibre_length of the raw network [µm]
+DEFAULT = float(load_params()["min_fibre_length"])  # the shipped default [µm]
 ENGINES = ("newton", "fire", "lbfgs")
-ENGINE_NAMES = {"newton": "Newton", "fire": "ASE FIRE", "lbfgs": "ASE LBFGS"}
-NETWORK_NAMES = {RAW: "raw (0 µm)", DEFAULT: "default (0.5 µm)"}
+ENGINE_NAMES = {"newton": "Newton", "fire": "ASE FIRE", "lbfgs": "ASE LBFGSLineSearch"}
+NETWORK_NAMES = {RAW: "raw (0 µm)", DEFAULT: f"default ({DEFAULT:g} µm)"}
 
 
 # --------------------------------------------------------------------------
@@ -127,7 +129,7 @@ def make_optimizer(engine: str, atoms: Atoms) -> Any:
     """The optimiser of *engine* as :func:`cellase.relax` builds it."""
     if engine == "newton":
         return Newton(atoms, logfile=None, norm="l2")
-    return (FIRE if engine == "fire" else LBFGS)(atoms, logfile=None)
+    return ase_optimizer(engine)(atoms, logfile=None)
 
 
 def relax_run(

@@ -23,7 +23,7 @@ Examples
 >>> p.fibre("cortex")
 FibreLaw(K_t=37.8, K_c=2.91, a=0.95)
 >>> p["min_fibre_length"]
-0.5
+0.25
 """
 
 from __future__ import annotations

@@ -110,7 +110,10 @@ class Newton(Optimizer):
     shift : float
         Relative diagonal shift for floppy modes (default 1e-10).
     modified : bool
-        Drop negative geometric terms of compressed bonds (default True).
+        Default True: use the exact Hessian where it is positive definite
+        (quadratic convergence near the minimum) and fall back to the
+        modified one, with the negative geometric terms of compressed bonds
+        dropped, where it is not. False: always the exact Hessian.
     norm : {"max", "l2"}
         Convergence test of ``run(fmax)``: ASE's largest per-atom force
         (default) or the 2-norm of all free forces (LAMMPS' ``ftol``).
@@ -120,8 +123,13 @@ class Newton(Optimizer):
 
     Attributes
     ----------
-    n_factorizations, n_evaluations : int
-        Hessian factorisations and energy/force evaluations so far.
+    n_factorizations : int
+        Sparse factorisations so far (an attempt with the exact Hessian that
+        turned out indefinite counts too).
+    n_evaluations : int
+        Energy/force evaluations so far.
+    n_modified : int
+        Steps that fell back to the modified Hessian.
 
     Examples
     --------

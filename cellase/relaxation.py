@@ -17,10 +17,25 @@ from .errors import ConvergenceError, ParameterError, TopologyError
 from .optimize import Newton
 from .topology import get_topology
 
-__all__ = ["ENGINES", "RelaxResult", "fa_stretch", "prepare", "relax"]
+__all__ = ["ENGINES", "RelaxResult", "ase_optimizer", "fa_stretch", "prepare", "relax"]
 
 #: Engines accepted by :func:`relax`.
 ENGINES: tuple[str, ...] = ("newton", "fire", "lbfgs")
+
+
+def ase_optimizer(engine: str):
+    """The ASE optimiser class behind a :func:`relax` engine name ("fire" or "lbfgs").
+
+    "lbfgs" is ASE's ``LBFGSLineSearch``: plain ``LBFGS`` (no line search)
+    raises the energy and diverges on cell networks (measured in
+    ``benchmarks/``), while the line-search variant converges.
+    """
+    from ase.optimize import FIRE, LBFGSLineSearch
+
+    table = {"fire": FIRE, "lbfgs": LBFGSLineSearch}
+    if engine not in table:
+        raise ParameterError(f"no ASE optimiser for engine {engine!r}; valid: {sorted(table)}")
+    return table[engine]
 
 
 @dataclass
@@ -137,13 +152,14 @@ def relax(
         origin of the cell's frame (see :func:`prepare`).
     engine : {"newton", "fire", "lbfgs"}
         ``"newton"``: :class:`cellase.optimize.Newton` (exact, fast).
-        ``"fire"``, ``"lbfgs"``: ASE's optimisers on the same calculator.
+        ``"fire"``, ``"lbfgs"``: ASE's optimisers on the same calculator
+        (:func:`ase_optimizer`: FIRE, LBFGSLineSearch).
     fmax : float
         Tolerance on the 2-norm of the forces on all free nodes [nN]
         (stricter than ASE's largest-atom-force criterion; LAMMPS' ``ftol``).
         The default 1e-3 nN is the reference's 1 pN.
     steps : int, optional
-        Iteration cap (default 200 for Newton, 10⁶ for FIRE/LBFGS).
+        Iteration cap (default 1000 for Newton, 10⁵ for FIRE/LBFGS).
     convention : {"force-strain", "printed"}, optional
         Energy convention; default: the network's own.
     logfile : str, optional
@@ -174,14 +190,13 @@ def relax(
     t0 = time.perf_counter()
     if engine == "newton":
         opt = Newton(work, logfile=logfile, norm="l2")
-        opt.run(fmax=fmax, steps=200 if steps is None else steps)
+        opt.run(fmax=fmax, steps=1000 if steps is None else steps)
     else:
-        from ase.optimize import FIRE, LBFGS
-
-        opt = (FIRE if engine == "fire" else LBFGS)(work, logfile=logfile)
-        for _ in opt.irun(fmax=0.0, steps=10**6 if steps is None else steps):
-            if _free_residual(work) < fmax:
-                break
+        opt = ase_optimizer(engine)(work, logfile=logfile)
+        # same stopping test as Newton: the 2-norm of the (constrained) gradient ASE has
+        # already computed, i.e. of the free-node forces
+        opt.gradient_converged = lambda g: bool(np.linalg.norm(g) < fmax)
+        opt.run(fmax=fmax, steps=10**5 if steps is None else steps)
     wall = time.perf_counter() - t0
 
     residual = _free_residual(work)

@@ -160,7 +160,7 @@ def test_bond_values(cells, seed):
     # cortex and membrane fibres respect the minimum length (polygon edges may be short
     # only if both ends are vertices, which these seeds do not have)
     cm = b.of_class("cortex") | b.of_class("membrane")
-    assert b.r0[cm].min() >= 0.5
+    assert b.r0[cm].min() >= params["min_fibre_length"] == 0.25
     # fibre ids: unique except the two bonds of each perinuclear SF
     peri = b.of_class("perinuclear_sf")
     assert len(np.unique(b.fibre_id[~peri])) == np.count_nonzero(~peri)
@@ -248,7 +248,7 @@ def test_raw_network_has_short_fibres():
     br, bm = get_bonds(raw), get_bonds(merged)
     cm_r = br.of_class("cortex") | br.of_class("membrane")
     cm_m = bm.of_class("cortex") | bm.of_class("membrane")
-    assert br.r0[cm_r].min() < 0.05 < 0.5 <= bm.r0[cm_m].min()
+    assert br.r0[cm_r].min() < 0.05 < 0.25 <= bm.r0[cm_m].min()
     assert br.r0.min() > 1e-9
     assert len(raw) > len(merged) + 100
     # Voronoi edges crossing the membrane twice: a cortex bond between two

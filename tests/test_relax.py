@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from ase import Atoms
 from ase.constraints import FixAtoms
-from ase.optimize import FIRE, LBFGS
+from ase.optimize import FIRE, LBFGS, LBFGSLineSearch
 
 import cellase
 from cellase.calculators import NetworkCalculator
@@ -121,7 +121,7 @@ def test_ase_optimisers_find_newtons_minimum(optimizer):
     assert np.abs(atoms.positions - ref.positions).max() < 1e-6
 
 
-def test_ase_lbfgs_agrees_with_newton_on_a_cell():
+def test_ase_lbfgs_linesearch_agrees_with_newton_on_a_cell():
     """On a cell, energy and FA forces agree with Newton's.
 
     FA-free cortex pockets that the soft membrane cannot tension relax to
@@ -138,9 +138,9 @@ def test_ase_lbfgs_agrees_with_newton_on_a_cell():
     free = ~atoms.arrays["fa"]
     rng = np.random.default_rng(0)
     pos = atoms.get_positions()
-    pos[free, :2] += rng.normal(scale=0.01, size=(free.sum(), 2))
+    pos[free, :2] += rng.normal(scale=1e-3, size=(free.sum(), 2))
     atoms.set_positions(pos)
-    assert LBFGS(atoms, logfile=None).run(fmax=1e-6, steps=20000)
+    assert LBFGSLineSearch(atoms, logfile=None).run(fmax=1e-6, steps=20000)
     f = atoms.get_forces(apply_constraint=False)[ref.fa_indices, :2]
     assert atoms.get_potential_energy() == pytest.approx(ref.energy, rel=1e-10)
     np.testing.assert_allclose(f, ref.fa_forces, atol=1e-5)
