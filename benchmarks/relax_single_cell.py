@@ -325,7 +325,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--newton-steps",
         type=int,
         default=1000,
-        help="Newton cap (default 1000; cellase.relax's default is 200)",
+        help="Newton cap (default 1000, as cellase.relax)",
     )
     p.add_argument(
         "--lengths",
