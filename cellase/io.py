@@ -763,6 +763,7 @@ def write_lammps_data(
     fa_type: bool = False,
     masses: float | Mapping[str, float] = 1.0,
     box_margin: float = 1.0,
+    bond_coeffs: ArrayLike | None = None,
     overwrite: bool = True,
 ) -> LammpsTypes:
     """Write a network as a LAMMPS data file (``atom_style bond``, 2D).
@@ -789,6 +790,10 @@ def write_lammps_data(
     box_margin : float, default 1.0
         Gap between the outermost atoms and the box in x and y [µm]; must be
         > 0 so no atom sits on the boundary. z bounds are -0.5 0.5.
+    bond_coeffs : array_like, shape (n_bond_types, k), optional
+        A ``Bond Coeffs`` section, one row per bond type (row ``t - 1`` for
+        type ``t``), written exactly (``repr``). Without it no coefficients
+        are written and the engine must set them.
     overwrite : bool, default True
         If False, an existing *path* raises :class:`FileExistsError`.
 
@@ -813,7 +818,7 @@ def write_lammps_data(
     so reading them back as float64 gives the same numbers. Atom IDs are atom
     indices + 1; molecule IDs are ``cell_id + 1``; bonds are listed in
     :func:`~cellase.topology.get_bonds` order (bond-ID bond-type atom1 atom2).
-    No Bond Coeffs are written: the engine sets them.
+    Bond Coeffs are written only when *bond_coeffs* is given.
 
     Examples
     --------
@@ -900,6 +905,17 @@ def write_lammps_data(
     ]
     for k, (mk, name) in enumerate(zip(mass, type_names, strict=True)):
         lines.append(f"{k + 1} {mk!r}  # {name}")
+    if bond_coeffs is not None:
+        coeffs = np.asarray(bond_coeffs, dtype=np.float64)
+        if coeffs.ndim != 2 or coeffs.shape[0] != len(bmap) or not np.all(np.isfinite(coeffs)):
+            raise ParameterError(
+                f"bond_coeffs must be a finite array of shape ({len(bmap)}, k), one row per "
+                f"bond type; got shape {coeffs.shape}"
+            )
+        lines += ["", "Bond Coeffs", ""]
+        lines += [
+            f"{t + 1} " + " ".join(repr(v) for v in row) for t, row in enumerate(coeffs.tolist())
+        ]
     lines += ["", "Atoms  # bond", ""]
     x, y, z = (pos[:, d].tolist() for d in range(3))
     rows = zip(mol.tolist(), atype.tolist(), x, y, z, strict=True)
