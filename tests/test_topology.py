@@ -23,7 +23,8 @@ def pairs(atoms):
     """Bonds as sets of node-id pairs with their stiffness (index-independent)."""
     b = topology.get_bonds(atoms)
     ids = atoms.arrays["node_id"]
-    return {(frozenset((int(ids[i]), int(ids[j]))), float(k)) for i, j, k in zip(b.i, b.j, b.k_t)}
+    ends = zip(b.i, b.j, b.k_t, strict=True)
+    return {(frozenset((int(ids[i]), int(ids[j]))), float(k)) for i, j, k in ends}
 
 
 def test_copy_keeps_bonds_and_values():
@@ -42,7 +43,7 @@ def test_delete_drops_bonds_of_deleted_nodes_and_reindexes():
     b = topology.get_bonds(atoms)
     assert len(b) == 4  # ring bonds 7-0, 0-1, 2-3, 3-4 lost
     ids = atoms.arrays["node_id"]
-    kept = {frozenset((int(ids[i]), int(ids[j]))) for i, j in zip(b.i, b.j)}
+    kept = {frozenset((int(ids[i]), int(ids[j]))) for i, j in zip(b.i, b.j, strict=True)}
     assert kept == {frozenset(p) for p in [(1, 2), (4, 5), (5, 6), (6, 7)]}
     assert b.i.max() < len(atoms) and b.j.max() < len(atoms)
 
