@@ -9,6 +9,7 @@ from ase.calculators.calculator import Calculator, all_changes
 from numpy.typing import NDArray
 
 from .. import law
+from ..errors import TopologyError
 from ..topology import TOPOLOGY_KEY, Bonds, get_bonds, get_topology
 
 __all__ = ["NetworkCalculator", "assemble_hessian"]
@@ -113,6 +114,13 @@ class NetworkCalculator(Calculator):
     def _law_args(self, atoms: Atoms, positions: NDArray):
         b = self.bonds(atoms)
         d = positions[b.j, :2] - positions[b.i, :2]
+        zero = ~np.any(d != 0.0, axis=1)
+        if np.any(zero):
+            k = int(np.flatnonzero(zero)[0])
+            raise TopologyError(
+                f"bond {k} (atoms {b.i[k]}-{b.j[k]}) has zero length: its direction, force "
+                "and stiffness are undefined; move one of its nodes"
+            )
         return b, d, (b.r_a(self.parameters.activated), b.k_t, b.k_c, self.convention_for(atoms))
 
     # -- ASE protocol ----------------------------------------------------------
