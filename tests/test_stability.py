@@ -23,7 +23,7 @@ def assert_sound(res, fmax):
 @pytest.mark.parametrize(
     "params, eps",
     [
-        ({"fibres.cortex.a": 0.5, "fibres.ventral_sf.a": 0.5, "fibres.perinuclear_sf.a": 0.5}, 0.0),
+        ({"fibres.cortex.a": 0.5, "fibres.ventral_sf.a": 0.5, "perinuclear_sf.a": 0.5}, 0.0),
         # cortex 1000x softer: nuclear actin / cortex contrast 3.4e4, nuclear / membrane 1e4
         ({"fibres.cortex.K_t": 0.0291, "fibres.cortex.K_c": 0.00291}, 0.1),
         ({}, 1.25),  # 50 % equibiaxial stretch: (1.5)² − 1
