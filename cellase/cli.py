@@ -104,6 +104,24 @@ def _cmd_info(args: argparse.Namespace) -> int:
             print(f"  {pkg:<11} {md.version(pkg)}")
         except md.PackageNotFoundError:
             print(f"  {pkg:<11} not installed")
+    from .calculators.lammps_runtime import LammpsError, lammps_info
+
+    try:
+        info = lammps_info(build_plugin=not args.no_build)
+    except LammpsError as exc:
+        print(f"LAMMPS: not usable: {exc}")
+        return 1
+    print(
+        f"LAMMPS {info['version_string']} ({info['version']}); MPI library {info['mpi_library']}"
+    )
+    print("  packages: " + " ".join(info["packages"]))
+    plugin = info["plugin"]
+    line = f"  bond style bilinear/cellase plugin: {plugin.get('state')}"
+    if plugin.get("path"):
+        line += f" ({plugin['path']})"
+    if plugin.get("reason"):
+        line += f" - {plugin['reason']}"
+    print(line)
     return 0
 
 
@@ -117,16 +135,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", nargs="?", default=None, help="TOML input (default: shipped HUVEC)")
     p.add_argument("--seed", type=int, default=0, help="network seed (default 0)")
     p.add_argument(
-        "--area-strain", type=float, nargs="+", default=[0.0, 0.1],
+        "--area-strain",
+        type=float,
+        nargs="+",
+        default=[0.0, 0.1],
         help="substrate area strains to relax at (default: 0 0.1)",
     )
     p.add_argument("--engine", default="newton", help="newton (default), fire or lbfgs")
     p.add_argument("--fmax", type=float, default=1e-3, help="force tolerance, nN (2-norm)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a parameter (repeatable), e.g. --set min_fibre_length=0")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a parameter (repeatable), e.g. --set min_fibre_length=0",
+    )
     p.add_argument("--out", default=None, help="folder for cell.h5, relaxed_*.h5, summary.json")
     p.set_defaults(func=_cmd_relax)
-    p = sub.add_parser("info", help="versions of cellase and its dependencies")
+    p = sub.add_parser("info", help="versions of cellase, its dependencies and LAMMPS")
+    p.add_argument(
+        "--no-build",
+        action="store_true",
+        help="do not compile the LAMMPS plugin if it is not cached",
+    )
     p.set_defaults(func=_cmd_info)
     return parser
 

@@ -20,7 +20,7 @@ from .topology import get_topology
 __all__ = ["ENGINES", "RelaxResult", "ase_optimizer", "fa_stretch", "prepare", "relax"]
 
 #: Engines accepted by :func:`relax`.
-ENGINES: tuple[str, ...] = ("newton", "fire", "lbfgs")
+ENGINES: tuple[str, ...] = ("newton", "fire", "lbfgs", "lammps", "lammps-fire")
 
 
 def ase_optimizer(engine: str):
@@ -150,8 +150,12 @@ def relax(
         Equibiaxial substrate area strain ε_A: 0.0 or 0.1 in SPEC §4 (any
         value > -1). FAs are displaced by ``(√(1 + ε_A) − 1) X`` about the
         origin of the cell's frame (see :func:`prepare`).
-    engine : {"newton", "fire", "lbfgs"}
+    engine : {"newton", "fire", "lbfgs", "lammps", "lammps-fire"}
         ``"newton"``: :class:`cellase.optimize.Newton` (exact, fast).
+        ``"lammps"``, ``"lammps-fire"``: LAMMPS' own minimiser in one call
+        (CG with ``min_modify line forcezero`` — the reference's settings — or
+        FIRE; FAs held by ``fix setforce 0 0 0``) through
+        :class:`~cellase.calculators.LammpsCalculator`.
         ``"fire"``, ``"lbfgs"``: ASE's optimisers on the same calculator
         (:func:`ase_optimizer`: FIRE, LBFGSLineSearch).
     fmax : float
@@ -159,7 +163,7 @@ def relax(
         (stricter than ASE's largest-atom-force criterion; LAMMPS' ``ftol``).
         The default 1e-3 nN is the reference's 1 pN.
     steps : int, optional
-        Iteration cap (default 1000 for Newton, 10⁵ for FIRE/LBFGS).
+        Iteration cap (default 1000 for Newton, 10⁵ for FIRE/LBFGS, 10⁶ for LAMMPS).
     convention : {"force-strain", "printed"}, optional
         Energy convention; default: the network's own.
     logfile : str, optional
@@ -185,25 +189,38 @@ def relax(
     if not (isinstance(fmax, int | float) and fmax > 0):
         raise ParameterError(f"fmax = {fmax!r} must be a positive force [nN]")
     work = prepare(atoms, area_strain)
-    work.calc = NetworkCalculator(activated=True, convention=convention)
+    if engine.startswith("lammps"):
+        from .calculators import LammpsCalculator
+
+        work.calc = LammpsCalculator(activated=True, convention=convention)
+    else:
+        work.calc = NetworkCalculator(activated=True, convention=convention)
 
     t0 = time.perf_counter()
-    if engine == "newton":
+    if engine.startswith("lammps"):
+        cap = 10**6 if steps is None else steps
+        stats = work.calc.minimize(
+            work, fmax=fmax, style="fire" if engine == "lammps-fire" else "cg", steps=cap
+        )
+        n_iter = stats.n_iter
+    elif engine == "newton":
         opt = Newton(work, logfile=logfile, norm="l2")
         opt.run(fmax=fmax, steps=1000 if steps is None else steps)
+        n_iter = opt.nsteps
     else:
         opt = ase_optimizer(engine)(work, logfile=logfile)
         # same stopping test as Newton: the 2-norm of the (constrained) gradient ASE has
         # already computed, i.e. of the free-node forces
         opt.gradient_converged = lambda g: bool(np.linalg.norm(g) < fmax)
         opt.run(fmax=fmax, steps=10**5 if steps is None else steps)
+        n_iter = opt.nsteps
     wall = time.perf_counter() - t0
 
     residual = _free_residual(work)
     converged = residual < fmax
     if not converged:
         msg = (
-            f"relax(engine={engine!r}) stopped after {opt.nsteps} iterations at a residual of "
+            f"relax(engine={engine!r}) stopped after {n_iter} iterations at a residual of "
             f"{residual:.3e} nN > fmax = {fmax:g} nN"
         )
         if raise_on_failure:
@@ -215,7 +232,7 @@ def relax(
         fa_indices=fa_idx,
         fa_forces=work.get_forces(apply_constraint=False)[fa_idx, :2].copy(),
         residual=residual,
-        n_iter=int(opt.nsteps),
+        n_iter=int(n_iter),
         wall_time=wall,
         converged=converged,
         energy=float(work.get_potential_energy()),

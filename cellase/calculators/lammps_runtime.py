@@ -1,6 +1,69 @@
 """Runtime layer for LAMMPS: loading the wheel, new instances, the bilinear plugin.
 
-FACTS_PLACEHOLDER
+Public API: :func:`load_lammps`, :func:`new_lammps`, :func:`plugin_library`,
+:func:`plugin_status`, :func:`load_plugin`, :func:`lammps_info`,
+:func:`cache_dir`, :class:`LammpsError`.
+
+Facts verified on the PyPI wheels lammps 2025.7.22.4.0 + mpich 5.0.2 (Linux)
+------------------------------------------------------------------------------
+Loading
+    ``liblammps.so`` needs ``libmpi.so.12``; the mpich wheel installs it as
+    ``<sys.prefix>/lib/libmpi.so.12`` (its RECORD: ``../../libmpi.so.12``
+    relative to site-packages), off the loader path. ``import lammps`` does not
+    open the library, ``lammps.lammps()`` does (by absolute path). We dlopen it
+    ourselves first; a missing dependency named by the loader is searched for and
+    preloaded with ``RTLD_GLOBAL``, then the dlopen is retried.
+Errors
+    The wheel is built with exceptions (``lmp.has_exceptions`` is True). A failed
+    ``command``/``commands_list``/``commands_string``/``file`` raises a bare
+    ``Exception`` whose text is ``"ERROR: <message> (src/...cpp:NNN)\\nLast input
+    line: <line>"`` (``"ERROR on proc 0: ..."`` for ``error->one``);
+    ``lammps.MPIAbortException`` only when ``error->one`` hits with several MPI
+    ranks. After a serial error the instance stays usable (later commands and
+    runs work). :func:`new_lammps` instances re-raise these as
+    :class:`LammpsError`. ``-screen stdout`` writes a *file* called ``stdout``:
+    omit ``-screen`` (``new_lammps(screen=True)``) to see the output.
+Version and plugins
+    ``lmp.version()`` is 20250722, ``lmp.extract_global("lammps_version")`` is
+    ``"22 Jul 2025"`` — the ``LAMMPS_VERSION`` string plugins are compared
+    against (the banner adds "- Update 4"). A plugin compiled for another string
+    still loads, LAMMPS only prints "compiled for LAMMPS version X, loaded into
+    LAMMPS version Y"; the plugin is compiled with the exact string anyway.
+    ``lammpsplugin.h``/``version.h`` are not in the wheel; the plugin declares the
+    struct itself. Plugins are process-wide: after one ``plugin load`` every
+    existing and every new instance has the style (new ones print "Restoring
+    plugin"), a second ``plugin load`` is ignored, closing the instance that
+    loaded it does not unload it. LAMMPS' restart files call only
+    ``Bond::write_restart``/``read_restart`` (not the ``*_settings`` hooks), so
+    the plugin stores its convention flag there. Compiling the plugin takes
+    ~0.8 s (g++ 12, -O2), ``plugin load`` ~0.5 ms, a cache hit ~0.08 s (one
+    throwaway instance + ``c++ --version``).
+A bond-only 2D system
+    No pair style is needed (no ``pair_style zero``): bond lists are built and
+    ``run 0`` works. In serial with non-periodic x, y there are no ghost atoms
+    (``nghost == 0``) and bonds of any length (tested ~170) work. LAMMPS warns
+    "Communication cutoff ... is shorter than a bond length based estimate" unless
+    ``comm_modify cutoff`` >= 1.5·max(r_a) + skin (a heuristic, harmless in
+    serial); with several MPI ranks the cutoff must exceed the longest *current*
+    bond. With ``boundary f f p`` an atom that leaves the box is dropped and the
+    next re-neighbouring fails with "Bond atoms i j missing": use ``s s p``
+    (shrink-wrap, the box follows the atoms) for relaxations.
+    ``create_bonds single/bond`` without ``special no`` rebuilds the special list
+    on every bond: 94 s for 10k bonds, against 33 ms with ``special no`` (the
+    special list is irrelevant without a pair style).
+NumPy access (``atom_modify map array sort 0 0``)
+    ``lmp.numpy.extract_atom("x"|"f"|"id")`` are zero-copy views of nlocal+nghost
+    rows (= nlocal here) of LAMMPS' arrays; the pointers stayed the same across
+    runs (no sorting, no growth). Local order = creation order in serial;
+    map with ``extract_atom("id")``. ``gather_atoms("x", 1, 3)`` (ID order,
+    needs the map) takes 0.12 ms at 5k atoms; ``scatter_atoms`` needs a ctypes
+    array (~2 ms with the conversion) against 0.09 ms for a write into the view.
+    One evaluation at 5k atoms / 10k bonds: ``run 0`` 0.7 ms, ``run 1 pre no
+    post no`` 0.55 ms (no integrator fix, so atoms do not move; thermo on the last
+    step refreshes ``thermo_pe``); ``run 0 pre no`` recomputes *nothing* (stale
+    forces and energy). Energy: ``extract_compute("thermo_pe", 0, 0)`` (never
+    normalised) or ``get_thermo("pe")`` with ``thermo_modify norm no`` (``units
+    lj`` divides thermo ``pe`` by the atom count).
 """
 
 from __future__ import annotations
@@ -71,6 +134,13 @@ class LammpsError(CellaseError, RuntimeError):
         self.lammps_message = message if lammps_message is None else lammps_message
         self.fatal = fatal
 
+    def __reduce__(self):  # keep the keyword-only attributes through pickling
+        return (_make_lammps_error, (str(self), self.lammps_message, self.fatal))
+
+
+def _make_lammps_error(message: str, lammps_message: str, fatal: bool) -> LammpsError:
+    return LammpsError(message, lammps_message=lammps_message, fatal=fatal)
+
 
 # --------------------------------------------------------------------------- state
 
@@ -92,7 +162,9 @@ def _lammps_package_dir() -> Path:
     try:
         spec = importlib.util.find_spec("lammps")
     except (ImportError, ValueError) as exc:  # pragma: no cover - broken install
-        raise LammpsError(f"the lammps Python package cannot be found ({exc}); {_INSTALL_HINT}")
+        raise LammpsError(
+            f"the lammps Python package cannot be found ({exc}); {_INSTALL_HINT}"
+        ) from exc
     if spec is None or not spec.submodule_search_locations:
         raise LammpsError(f"the lammps Python package is not installed; {_INSTALL_HINT}")
     return Path(next(iter(spec.submodule_search_locations)))
@@ -189,7 +261,7 @@ def _open_liblammps(lib: Path) -> tuple[ctypes.CDLL, str | None]:
             msg = str(exc)
             m = _MISSING_RE.search(msg)
             if not m or m.group(1) in tried:
-                where = ", ".join(str(d) for d in _mpi_candidate_dirs())
+                where = ", ".join(str(d) for d in _mpi_candidate_dirs()) or "nothing"
                 raise LammpsError(
                     f"LAMMPS cannot be loaded: {msg} (searched {where}); {_INSTALL_HINT}",
                     lammps_message=msg,
@@ -302,9 +374,7 @@ def _instance_class():
 _FLAG_ALIASES = {"-log": "-log", "-l": "-log", "-screen": "-screen", "-sc": "-screen"}
 
 
-def new_lammps(
-    cmdargs: list[str] | tuple[str, ...] | None = None, *, screen: bool = False, **kw
-):
+def new_lammps(cmdargs: list[str] | tuple[str, ...] | None = None, *, screen: bool = False, **kw):
     """A new LAMMPS instance: no log file, no screen output, no citation note.
 
     Parameters
@@ -399,7 +469,7 @@ def _resolve_compiler(compiler: str | os.PathLike | None) -> tuple[list[str] | N
             if path:
                 return [path], f"{name} on PATH"
         return None, "no C++ compiler on PATH (tried c++, g++, clang++; set CXX)"
-    argv = shlex.split(spec)
+    argv = [spec] if Path(spec).is_file() else shlex.split(spec)
     exe = shutil.which(argv[0]) if argv else None
     if not exe:
         return None, f"C++ compiler {spec!r} (from {origin}) not found"
@@ -578,9 +648,9 @@ def plugin_library(compiler: str | os.PathLike | None = None) -> Path | None:
 def plugin_status() -> dict[str, Any]:
     """What the last :func:`plugin_library` call found (a copy).
 
-    Keys: ``state`` (``"not-built"``, ``"disabled"``, ``"cached"``, ``"built"`` or
-    ``"failed"``, ``"load-failed"``), ``path``, ``reason`` (why there is no plugin), ``build_seconds``,
-    ``compiler``, ``command`` (the compile command line), ``load_seconds`` (last
+    Keys: ``state`` (``"not-built"``, ``"disabled"``, ``"cached"``, ``"built"``,
+    ``"failed"`` or ``"load-failed"``), ``path``, ``reason`` (why there is no plugin),
+    ``build_seconds``, ``compiler``, ``command`` (the compile command line), ``load_seconds`` (last
     ``plugin load``), ``loaded`` (the style is registered in this process).
     """
     with _lock:
@@ -601,8 +671,13 @@ def load_plugin(lmp) -> bool:
     second ``plugin load`` of the same style is ignored. So this returns True
     at once when the style is already there; otherwise it builds or reuses
     :func:`plugin_library` and runs ``plugin load``. A failed load is recorded
-    in :func:`plugin_status` and gives False.
+    in :func:`plugin_status` and gives False. With ``CELLASE_NO_PLUGIN=1`` it
+    gives False even if the style is registered (so the fallback path can be
+    tested in a process that has loaded the plugin before).
     """
+    if _truthy("CELLASE_NO_PLUGIN"):
+        plugin_library()  # records the "disabled" status
+        return False
     if lmp.has_style("bond", PLUGIN_STYLE):
         _loaded["plugin_loaded"] = True
         return True
