@@ -9,10 +9,21 @@ from ase.calculators.calculator import Calculator, all_changes
 from numpy.typing import NDArray
 
 from .. import law
-from ..errors import TopologyError
+from ..errors import GeometryError, TopologyError
 from ..topology import TOPOLOGY_KEY, Bonds, get_bonds, get_topology
 
-__all__ = ["NetworkCalculator", "assemble_hessian"]
+__all__ = ["NetworkCalculator", "assemble_hessian", "check_positions"]
+
+
+def check_positions(positions: NDArray) -> None:
+    """Raise GeometryError if any position is NaN or infinite (names the first atom)."""
+    bad = ~np.isfinite(positions).all(axis=1)
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        raise GeometryError(
+            f"atom {k} has a non-finite position {positions[k].tolist()}: "
+            f"{int(bad.sum())} atom(s) are not finite (NaN or inf); positions must be finite µm"
+        )
 
 
 def assemble_hessian(bonds: Bonds, k: NDArray, n_atoms: int) -> sp.csr_matrix:
@@ -112,6 +123,7 @@ class NetworkCalculator(Calculator):
         return bonds
 
     def _law_args(self, atoms: Atoms, positions: NDArray):
+        check_positions(positions)
         b = self.bonds(atoms)
         d = positions[b.j, :2] - positions[b.i, :2]
         zero = ~np.any(d != 0.0, axis=1)
