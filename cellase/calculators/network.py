@@ -12,7 +12,7 @@ from .. import law
 from ..errors import GeometryError, TopologyError
 from ..topology import TOPOLOGY_KEY, Bonds, get_bonds, get_topology
 
-__all__ = ["NetworkCalculator", "assemble_hessian", "check_positions"]
+__all__ = ["BondNetworkCalculator", "NetworkCalculator", "assemble_hessian", "check_positions"]
 
 
 def check_positions(positions: NDArray) -> None:
@@ -58,7 +58,37 @@ def assemble_hessian(bonds: Bonds, k: NDArray, n_atoms: int) -> sp.csr_matrix:
     return h.tocsr()
 
 
-class NetworkCalculator(Calculator):
+class BondNetworkCalculator(Calculator):
+    """What every cellase network calculator shares.
+
+    The ``activated`` / ``convention`` parameters, the energy convention of
+    an Atoms, and cache invalidation when the bond topology changes (ASE's
+    own state check compares positions, numbers and cell, not
+    ``atoms.info``).
+    """
+
+    default_parameters = {"activated": True, "convention": None}
+    nolabel = True
+
+    def __init__(self, activated: bool = True, convention: str | None = None, **kwargs):
+        if convention is not None:
+            law.check_convention(convention)
+        super().__init__(activated=activated, convention=convention, **kwargs)
+        self._topology_used = None
+
+    def check_state(self, atoms: Atoms, tol: float = 1e-15) -> list[str]:
+        changes = super().check_state(atoms, tol)
+        if atoms.info.get(TOPOLOGY_KEY) is not self._topology_used:
+            changes.append("topology")
+        return changes
+
+    def convention_for(self, atoms: Atoms) -> str:
+        """The energy convention used for *atoms*."""
+        conv = self.parameters.convention or atoms.info.get("cellase_convention", "force-strain")
+        return law.check_convention(conv)
+
+
+class NetworkCalculator(BondNetworkCalculator):
     """Energy and forces of a bilinear fibre network, in NumPy.
 
     Works on any Atoms carrying a cellase topology (:mod:`cellase.topology`).
@@ -89,27 +119,10 @@ class NetworkCalculator(Calculator):
     """
 
     implemented_properties = ["energy", "free_energy", "energies", "forces"]
-    default_parameters = {"activated": True, "convention": None}
-    nolabel = True
 
     def __init__(self, activated: bool = True, convention: str | None = None, **kwargs):
-        if convention is not None:
-            law.check_convention(convention)
         super().__init__(activated=activated, convention=convention, **kwargs)
         self._bond_cache: tuple | None = None
-        self._topology_used = None
-
-    # -- state ---------------------------------------------------------------
-    def check_state(self, atoms: Atoms, tol: float = 1e-15) -> list[str]:
-        changes = super().check_state(atoms, tol)
-        if atoms.info.get(TOPOLOGY_KEY) is not self._topology_used:
-            changes.append("topology")
-        return changes
-
-    def convention_for(self, atoms: Atoms) -> str:
-        """The energy convention used for *atoms*."""
-        conv = self.parameters.convention or atoms.info.get("cellase_convention", "force-strain")
-        return law.check_convention(conv)
 
     def bonds(self, atoms: Atoms) -> Bonds:
         """Resolved bonds of *atoms*, cached while topology and node ids are unchanged."""
