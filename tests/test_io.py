@@ -525,8 +525,6 @@ _LAMMPS_SCRIPT = textwrap.dedent(
 
 
 def test_lammps_reads_data_file(tmp_path):
-    # LAMMPS becomes a dependency with the LAMMPS engine; until then it is optional
-    pytest.importorskip("lammps", reason="the optional lammps wheel is not installed")
     atoms = make_network(24)
     p = tmp_path / "cell.data"
     io.write_lammps_data(p, atoms, fa_type=True)

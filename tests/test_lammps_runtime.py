@@ -17,10 +17,7 @@ from cellase import law
 from cellase.calculators import lammps_runtime as rt
 from cellase.errors import CellaseError
 
-try:
-    rt.load_lammps()
-except rt.LammpsError as exc:  # pragma: no cover - depends on the installation
-    pytest.skip(f"LAMMPS not available: {exc}", allow_module_level=True)
+rt.load_lammps()  # LAMMPS is a dependency: a broken installation must fail, not skip
 
 HAVE_CXX = bool(os.environ.get("CXX") or shutil.which("c++") or shutil.which("g++"))
 needs_plugin = pytest.mark.skipif(not HAVE_CXX, reason="no C++ compiler to build the plugin")
@@ -33,7 +30,7 @@ def _clean_env() -> dict[str, str]:
 @pytest.fixture(scope="module")
 def plugin_ok():
     if not HAVE_CXX:
-        pytest.skip("no C++ compiler")
+        pytest.skip("no C++ compiler: the plugin cannot be built (the table fallback is tested)")
     lmp = rt.new_lammps()
     ok = rt.load_plugin(lmp)
     lmp.close()
