@@ -2,30 +2,19 @@
 
 import numpy as np
 import pytest
-from ase.constraints import FixAtoms
 from ase.optimize import FIRE, LBFGS, BFGSLineSearch
+from networks import delaunay_network, perturbed
 
 import cellase
 from cellase import law, topology
 from cellase.calculators import LammpsCalculator, NetworkCalculator
 from cellase.calculators.lammps_runtime import LammpsError
 from cellase.optimize import Newton
-from cellase.relaxation import prepare
 
 
 @pytest.fixture(scope="module")
 def cell():
     return cellase.build.endothelial_cell(seed=1)
-
-
-def perturbed(cell, conv, scale=0.5, seed=0):
-    w = prepare(cell, 0.1)
-    w.info["cellase_convention"] = conv
-    rng = np.random.default_rng(seed)
-    p = w.get_positions()
-    p[:, :2] += rng.normal(scale=scale, size=(len(w), 2))
-    w.set_positions(p, apply_constraint=False)
-    return w
 
 
 @pytest.mark.parametrize("conv", law.CONVENTIONS)
@@ -66,29 +55,7 @@ def test_topology_change_rebuilds(cell):
 
 
 def delaunay(seed=3, n=120):
-    from ase import Atoms
-    from scipy.spatial import Delaunay
-
-    rng = np.random.default_rng(seed)
-    pts = rng.uniform(0, 40, (n, 2))
-    edges = {
-        tuple(sorted((s[a], s[b])))
-        for s in Delaunay(pts).simplices
-        for a, b in ((0, 1), (1, 2), (0, 2))
-    }
-    e = np.array(sorted(edges))
-    atoms = Atoms(positions=np.c_[pts, np.zeros(n)])
-    topology.set_bonds(
-        atoms,
-        e[:, 0],
-        e[:, 1],
-        "cortex",
-        activation=rng.uniform(0.85, 1.0, len(e)),
-        k_t=29.1,
-        k_c=2.91,
-    )
-    atoms.set_constraint(FixAtoms(indices=np.arange(0, n, 6)))
-    return atoms
+    return delaunay_network(seed=seed, n=n, size=40.0, activation=0.85, hold_every=6)
 
 
 @pytest.mark.parametrize("style", ["cg", "fire"])

@@ -4,24 +4,12 @@ import warnings
 
 import numpy as np
 import pytest
+from networks import SMALL, perturbed
 
 import cellase
 from cellase import law
 from cellase.calculators import LammpsCalculator, NetworkCalculator
 from cellase.calculators.lammps_runtime import LammpsError
-from cellase.relaxation import prepare
-
-SMALL = {
-    "membrane.polygon": [[0, 0], [45, 0], [50, 30], [20, 45], [-5, 25]],
-    "n_fa_range": [40, 50],
-    "n_ventral_range": [6, 8],
-    "ventral_min_length": 20.0,
-    "n_perinuclear_range": [3, 4],
-    "perinuclear_min_length": 20.0,
-    "semi_major_range": [5.0, 6.0],
-    "semi_minor_range": [3.0, 4.0],
-    "nucleus_clearance": 4.0,
-}
 
 
 @pytest.fixture(scope="module")
@@ -29,19 +17,9 @@ def small():
     return cellase.build.endothelial_cell(params=SMALL, seed=0)
 
 
-def perturbed(cell, conv, scale=0.3, seed=0):
-    w = prepare(cell, 0.1)
-    w.info["cellase_convention"] = conv
-    rng = np.random.default_rng(seed)
-    p = w.get_positions()
-    p[:, :2] += rng.normal(scale=scale, size=(len(w), 2))
-    w.set_positions(p, apply_constraint=False)
-    return w
-
-
 @pytest.mark.parametrize("conv", law.CONVENTIONS)
 def test_table_matches_numpy(small, conv):
-    w = perturbed(small, conv)
+    w = perturbed(small, conv, scale=0.3)
     w.calc = NetworkCalculator()
     e0, f0 = w.get_potential_energy(), w.get_forces(apply_constraint=False)
     n = 500
@@ -68,7 +46,7 @@ def test_table_matches_numpy(small, conv):
 
 def test_auto_falls_back_with_warning(small, monkeypatch):
     monkeypatch.setenv("CELLASE_NO_PLUGIN", "1")
-    w = perturbed(small, "force-strain")
+    w = perturbed(small, "force-strain", scale=0.3)
     calc = LammpsCalculator(table_points=200)
     w.calc = calc
     with pytest.warns(RuntimeWarning, match="CELLASE_NO_PLUGIN.*bond_style table"):
@@ -80,7 +58,7 @@ def test_auto_falls_back_with_warning(small, monkeypatch):
 
 
 def test_bond_outside_table_raises_and_recovers(small):
-    w = perturbed(small, "force-strain")
+    w = perturbed(small, "force-strain", scale=0.3)
     calc = LammpsCalculator(bond_style="table", table_points=200)
     w.calc = calc
     w.get_potential_energy()

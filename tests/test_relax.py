@@ -7,24 +7,12 @@ import pytest
 from ase import Atoms
 from ase.constraints import FixAtoms
 from ase.optimize import FIRE, LBFGS, LBFGSLineSearch
+from networks import SMALL, delaunay_network
 
 import cellase
 from cellase.calculators import NetworkCalculator
 from cellase.errors import ConvergenceError, ParameterError, TopologyError
 from cellase.optimize import Newton
-
-#: a small cell (≈ 560 nodes) for the slower cross-checks
-SMALL = {
-    "membrane.polygon": [[0, 0], [45, 0], [50, 30], [20, 45], [-5, 25]],
-    "n_fa_range": [40, 50],
-    "n_ventral_range": [6, 8],
-    "ventral_min_length": 20.0,
-    "n_perinuclear_range": [3, 4],
-    "perinuclear_min_length": 20.0,
-    "semi_major_range": [5.0, 6.0],
-    "semi_minor_range": [3.0, 4.0],
-    "nucleus_clearance": 4.0,
-}
 
 
 @pytest.fixture(scope="module")
@@ -89,22 +77,6 @@ def test_relaxed_state_is_a_minimum(relaxed):
 
     lam = eigsh(h, k=1, sigma=-1e-3, which="LM", return_eigenvectors=False)
     assert lam.min() > -1e-8
-
-
-def delaunay_network(seed=7, n=80, activation=0.9):
-    """A triangulated (rigid) random network: its minimum is unique."""
-    from scipy.spatial import Delaunay
-
-    rng = np.random.default_rng(seed)
-    pts = rng.uniform(0, 20, (n, 2))
-    edges = {tuple(sorted((s[a], s[b]))) for s in Delaunay(pts).simplices
-             for a, b in ((0, 1), (1, 2), (0, 2))}
-    e = np.array(sorted(edges))
-    atoms = Atoms(positions=np.c_[pts, np.zeros(n)])
-    cellase.topology.set_bonds(atoms, e[:, 0], e[:, 1], "cortex",
-                               activation=rng.uniform(activation, 1.0, len(e)),
-                               k_t=29.1, k_c=2.91)
-    return atoms
 
 
 @pytest.mark.parametrize("optimizer", [LBFGS, FIRE])

@@ -1,0 +1,62 @@
+"""Small test networks shared by the test modules (one definition each)."""
+
+import numpy as np
+from ase import Atoms
+from ase.constraints import FixAtoms
+from scipy.spatial import Delaunay
+
+from cellase import topology
+from cellase.relaxation import prepare
+
+#: a small cell (≈ 560 nodes) for the slower cross-checks
+SMALL = {
+    "membrane.polygon": [[0, 0], [45, 0], [50, 30], [20, 45], [-5, 25]],
+    "n_fa_range": [40, 50],
+    "n_ventral_range": [6, 8],
+    "ventral_min_length": 20.0,
+    "n_perinuclear_range": [3, 4],
+    "perinuclear_min_length": 20.0,
+    "semi_major_range": [5.0, 6.0],
+    "semi_minor_range": [3.0, 4.0],
+    "nucleus_clearance": 4.0,
+}
+
+
+def delaunay_network(seed=7, n=80, size=20.0, activation=0.9, hold_every=None):
+    """A triangulated (rigid) random network: its minimum is unique.
+
+    Every bond is cortex-like (K_t 29.1, K_c 2.91 nN) with an activation
+    uniform in [activation, 1]; ``hold_every=k`` holds every k-th node by FixAtoms.
+    """
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(0, size, (n, 2))
+    edges = {
+        tuple(sorted((s[a], s[b])))
+        for s in Delaunay(pts).simplices
+        for a, b in ((0, 1), (1, 2), (0, 2))
+    }
+    e = np.array(sorted(edges))
+    atoms = Atoms(positions=np.c_[pts, np.zeros(n)])
+    topology.set_bonds(
+        atoms,
+        e[:, 0],
+        e[:, 1],
+        "cortex",
+        activation=rng.uniform(activation, 1.0, len(e)),
+        k_t=29.1,
+        k_c=2.91,
+    )
+    if hold_every:
+        atoms.set_constraint(FixAtoms(indices=np.arange(0, n, hold_every)))
+    return atoms
+
+
+def perturbed(cell, conv, scale=0.5, seed=0):
+    """The 10 % load state of *cell* with random in-plane noise on every node."""
+    w = prepare(cell, 0.1)
+    w.info["cellase_convention"] = conv
+    rng = np.random.default_rng(seed)
+    p = w.get_positions()
+    p[:, :2] += rng.normal(scale=scale, size=(len(w), 2))
+    w.set_positions(p, apply_constraint=False)
+    return w
