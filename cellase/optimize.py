@@ -52,7 +52,8 @@ def _factorize(h: sp.csc_matrix, solver: str, require_pd: bool):
         from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
 
         try:
-            return cholesky(h)
+            # LLᵀ (supernodal) fails on an indefinite matrix; the simplicial LDLᵀ would not
+            return cholesky(h, mode="supernodal")
         except CholmodNotPositiveDefiniteError:
             if require_pd:
                 return None

@@ -77,7 +77,20 @@ class BondNetworkCalculator(Calculator):
         self._topology_used = None
 
     def check_state(self, atoms: Atoms, tol: float = 1e-15) -> list[str]:
-        changes = super().check_state(atoms, tol)
+        """What changed since the last calculation.
+
+        Only positions, the node set (``node_id``) and the topology enter the
+        network energy, so only they are compared: ASE's generic check
+        (every array, cell, pbc, magmoms) cost a quarter of a Newton run.
+        """
+        old = self.atoms
+        if old is None or len(old) != len(atoms):
+            return list(all_changes)
+        changes = []
+        if np.any(np.abs(atoms.positions - old.positions) > tol):
+            changes.append("positions")
+        if not np.array_equal(atoms.arrays.get("node_id"), old.arrays.get("node_id")):
+            changes.append("numbers")
         if atoms.info.get(TOPOLOGY_KEY) is not self._topology_used:
             changes.append("topology")
         return changes
