@@ -1,8 +1,11 @@
 """Sparse Newton relaxation of fibre networks, as an ASE optimiser.
 
-Raw Voronoi networks are stiff over four decades: nonlinear CG needs ~10⁵
-iterations on them, while Newton with the exact (modified) Hessian and a
-sparse direct solve converges in tens. See :class:`Newton`.
+Raw Voronoi networks are stiff over four decades: gradient methods need
+10⁴–10⁵ iterations on them (LAMMPS CG: 36k–69k force evaluations to 1 pN on a
+cell, ``benchmarks/README.md``), while Newton with the exact (or modified)
+Hessian and a sparse direct solve needs 20–35 iterations on a cortex with a
+stiff membrane and ~50–300 on the default cell, whose very soft membrane
+buckles in compression. See :class:`Newton`.
 """
 
 from __future__ import annotations
