@@ -189,6 +189,10 @@ def test_lammps_info():
 def test_plugin_builds_then_is_reused(tmp_path, monkeypatch):
     monkeypatch.setenv("CELLASE_CACHE", str(tmp_path))
     monkeypatch.delenv("CELLASE_NO_PLUGIN", raising=False)
+    # `cellase info --no-build`: an empty cache is reported, nothing is compiled
+    assert rt.plugin_library(build=False) is None
+    assert rt.plugin_status()["state"] == "not-built"
+    assert not list(tmp_path.rglob("*.so"))
     path = rt.plugin_library()
     st = rt.plugin_status()
     assert path is not None, st
@@ -199,6 +203,7 @@ def test_plugin_builds_then_is_reused(tmp_path, monkeypatch):
     t0 = time.perf_counter()
     assert rt.plugin_library() == path
     assert time.perf_counter() - t0 < 0.1
+    assert rt.plugin_library(build=False) == path
     # a new process finds the cached file
     cxx = {"CXX": os.environ["CXX"]} if os.environ.get("CXX") else {}
     code = (

@@ -578,8 +578,13 @@ def _compile(cxx: list[str], plan: dict[str, Any]) -> tuple[bool, str, float]:
             os.unlink(tmp)
 
 
-def plugin_library(compiler: str | os.PathLike | None = None) -> Path | None:
+def plugin_library(
+    compiler: str | os.PathLike | None = None, *, build: bool = True
+) -> Path | None:
     """Path of the compiled ``bond_style bilinear/cellase`` plugin, building it if needed.
+
+    With ``build=False`` an existing cached library is still found, but a
+    missing one is not compiled (status ``not-built``).
 
     The source (:data:`PLUGIN_SOURCE`) is compiled once per user with the
     system C++ compiler (*compiler*, else ``$CXX``, else ``c++``/``g++``/
@@ -636,6 +641,10 @@ def plugin_library(compiler: str | os.PathLike | None = None) -> Path | None:
         if path.is_file():
             status.update(state="cached", path=path)
             return path
+        if not build:
+            status.update(state="not-built", reason="not compiled yet (it is built on first use)")
+            del _plugin[key]  # a later call with build=True compiles it
+            return None
         ok, reason, seconds = _compile(cxx, plan)
         status["build_seconds"] = seconds
         if not ok:
@@ -717,8 +726,8 @@ def lammps_info(build_plugin: bool = True) -> dict[str, Any]:
     Parameters
     ----------
     build_plugin : bool
-        Call :func:`plugin_library` (which may compile the plugin) to report its
-        status; ``False`` reports the current status only.
+        Compile the plugin if it is not cached yet; ``False`` only looks for a
+        cached one.
 
     Returns
     -------
@@ -736,8 +745,7 @@ def lammps_info(build_plugin: bool = True) -> dict[str, Any]:
         facts = _facts()
     except LammpsError as exc:
         return {"available": False, "error": str(exc)}
-    if build_plugin:
-        plugin_library()
+    plugin_library(build=build_plugin)
     info = {"available": True, **{k: v for k, v in facts.items()}}
     info["packages"] = list(facts["packages"])
     info.update(
