@@ -613,7 +613,7 @@ def plugin_library(
         cxx, origin = _resolve_compiler(compiler)
         key = (tuple(cxx) if cxx else ("none", origin), str(cache_dir()))
         _last_key[:] = [key]
-        if key in _plugin:
+        if key in _plugin and _plugin[key]["state"] != "not-built":
             st = _plugin[key]
             return st["path"] if st["state"] in ("cached", "built") else None
         status: dict[str, Any] = {
@@ -642,8 +642,8 @@ def plugin_library(
             status.update(state="cached", path=path)
             return path
         if not build:
+            # not remembered as final: a later call with build=True compiles it
             status.update(state="not-built", reason="not compiled yet (it is built on first use)")
-            del _plugin[key]  # a later call with build=True compiles it
             return None
         ok, reason, seconds = _compile(cxx, plan)
         status["build_seconds"] = seconds
