@@ -258,15 +258,17 @@ class LammpsCalculator(BondNetworkCalculator):
             bool(self.parameters.activated),
         )
 
-    def _ensure_setup(self, atoms: Atoms) -> None:
+    def _ensure_setup(self, atoms: Atoms) -> bool:
+        """Build the LAMMPS system for *atoms* unless it is current; True if it was built."""
         key = self._setup_key(atoms)
         if self.lmp is not None and key == self._key:
-            return
+            return False
         self.close()
         bonds = get_bonds(atoms)
         self._build(atoms, bonds)
         self._key = key
         self._topology_used = atoms.info.get(TOPOLOGY_KEY)
+        return True
 
     def _choose_style(self, lmp) -> str:
         want = self.parameters.bond_style
@@ -487,9 +489,7 @@ class LammpsCalculator(BondNetworkCalculator):
         atoms = self.atoms
         pos = atoms.get_positions()
         check_positions(pos)
-        fresh = self.lmp is None or self._key != self._setup_key(atoms)
-        self._ensure_setup(atoms)
-        if fresh:
+        if self._ensure_setup(atoms):
             self._run("run 0 post no")  # already at these positions
         else:
             self._scatter(pos)
