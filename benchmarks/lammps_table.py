@@ -10,6 +10,7 @@ import warnings
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from solvers import LARGE_PARAMS  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 import cellase  # noqa: E402
 from cellase.calculators import LammpsCalculator, NetworkCalculator  # noqa: E402
@@ -93,16 +94,7 @@ SIZES = [
             "n_perinuclear_range": [20, 40],
         },
     ),
-    (
-        "≈5×",
-        {
-            "membrane.polygon_box": 224.0,
-            "membrane.min_cell_area": 15000.0,
-            "n_fa_range": [1000, 1500],
-            "n_ventral_range": [175, 200],
-            "n_perinuclear_range": [50, 100],
-        },
-    ),
+    ("≈5×", LARGE_PARAMS),
 ]
 
 
