@@ -44,6 +44,7 @@ __all__ = [
     "FIBRE_CLASSES",
     "NODE_KINDS",
     "SCHEMA",
+    "SHIPPED_INPUTS",
     "FibreLaw",
     "Parameters",
     "default_input_path",
@@ -118,16 +119,20 @@ class _Spec:
     lo_open: bool = False
     choices: tuple[str, ...] = ()
     doc: str = ""
+    required: bool = True  # False: only monolayer inputs define it
 
 
 def _fibre_specs() -> dict[str, _Spec]:
     out = {}
     for cls in FIBRE_CLASSES:
-        if cls == "junction":  # monolayer inputs define it
-            continue
-        out[f"fibres.{cls}.K_t"] = _Spec("float", 0.0, 1e9, doc="tensile stiffness [nN]")
-        out[f"fibres.{cls}.K_c"] = _Spec("float", 0.0, 1e9, doc="compressive stiffness [nN]")
-        out[f"fibres.{cls}.a"] = _Spec("float", 0.0, 2.0, lo_open=True, doc="activation")
+        req = cls != "junction"  # junctions exist in monolayers only
+        out[f"fibres.{cls}.K_t"] = _Spec("float", 0.0, 1e9, doc="tensile stiffness [nN]", required=req)
+        out[f"fibres.{cls}.K_c"] = _Spec(
+            "float", 0.0, 1e9, doc="compressive stiffness [nN]", required=req
+        )
+        out[f"fibres.{cls}.a"] = _Spec(
+            "float", 0.0, 2.0, lo_open=True, doc="activation", required=req
+        )
     return out
 
 
@@ -155,7 +160,15 @@ SCHEMA: dict[str, _Spec] = {
     "perinuclear_sf.n_perinuclear_range": _Spec("irange", 0, 1e6),
     "perinuclear_sf.perinuclear_max_gap": _Spec("float", 0.0, 1e4),
     "perinuclear_sf.perinuclear_min_length": _Spec("float", 0.0, 1e4),
+    # monolayers only (inputs/monolayer.toml)
+    "monolayer.n_cells": _Spec("int", 1, 10**6, required=False),
+    "monolayer.area": _Spec("float", 0.0, 1e12, lo_open=True, required=False),
+    "monolayer.delta": _Spec("float", 0.0, 1e4, required=False),
+    "monolayer.lloyd_iterations": _Spec("int", 0, 1000, required=False),
 }
+
+#: Shipped inputs and the input each is merged onto (None: the root defaults).
+SHIPPED_INPUTS: dict[str, str | None] = {"huvec": None, "monolayer": "huvec"}
 
 
 def _is_number(v: Any) -> bool:
@@ -287,7 +300,10 @@ class Parameters(Mapping[str, Any]):
         """The law parameters of fibre class *cls*."""
         if f"fibres.{cls}.K_t" not in self._flat:
             fibre_code(cls)  # raises for an unknown class name
-            raise ParameterError(f"fibre class {cls!r} has no parameters in {self.source}")
+            hint = " (monolayer inputs define it: inputs/monolayer.toml)" * (cls == "junction")
+            raise ParameterError(
+                f"fibre class {cls!r} has no parameters in {self.source}{hint}"
+            )
         return FibreLaw(*(self._flat[f"fibres.{cls}.{k}"] for k in ("K_t", "K_c", "a")))
 
     def to_dict(self) -> dict[str, Any]:
@@ -314,7 +330,9 @@ def default_input_path(name: str = "huvec") -> str:
     """Path of a shipped input file (``huvec``, ...), installed with the package."""
     ref = resources.files("cellase") / "inputs" / f"{name}.toml"
     if not ref.is_file():
-        raise ParameterError(f"no shipped input named {name!r}")
+        raise ParameterError(
+            f"no shipped input named {name!r}; valid: {', '.join(SHIPPED_INPUTS)}"
+        )
     return str(ref)
 
 
@@ -326,20 +344,45 @@ def _read_toml(path: str | PathLike) -> dict[str, Any]:
         raise ParameterError(f"{path}: not valid TOML: {exc}") from None
 
 
+def _shipped(name: str) -> Parameters:
+    """The defaults of shipped input *name*, merged onto the input it builds on."""
+    if name not in SHIPPED_INPUTS:
+        raise ParameterError(
+            f"no shipped input named {name!r}; valid: {', '.join(SHIPPED_INPUTS)}"
+        )
+    path = default_input_path(name)
+    parent = SHIPPED_INPUTS[name]
+    if parent is not None:
+        return Parameters(_shipped(parent)._flat, path).replace(_read_toml(path))
+    raw = _flatten(_read_toml(path))
+    missing = {k for k, s in SCHEMA.items() if s.required} - set(raw)
+    if missing:  # pragma: no cover - guards the shipped file against the schema
+        raise ParameterError(f"{path} lacks keys {sorted(missing)}")
+    return Parameters({k: _check_value(_resolve_key(k, SCHEMA), v) for k, v in raw.items()}, path)
+
+
 def load_params(
     params: Parameters | Mapping[str, Any] | str | PathLike | None = None,
     overrides: Mapping[str, Any] | None = None,
+    *,
+    base: str = "huvec",
 ) -> Parameters:
     """Load and validate a parameter set.
 
     Parameters
     ----------
     params : Parameters, mapping, path or None
-        ``None``: the shipped HUVEC defaults. A mapping: overrides applied to
-        the defaults (flat, dotted or nested keys). A path: a TOML input file,
-        merged onto the defaults (a file need only list what differs).
+        ``None``: the defaults of the shipped input *base*. A mapping:
+        overrides applied to those defaults (flat, dotted or nested keys). A
+        path: a TOML input file, merged onto the defaults (a file need only
+        list what differs).
     overrides : mapping, optional
         Further overrides applied last.
+    base : {"huvec", "monolayer"}
+        Shipped input whose defaults are completed: ``"monolayer"`` (the
+        builder of monolayers uses it) is ``inputs/monolayer.toml`` merged
+        onto ``inputs/huvec.toml``; it adds the ``monolayer`` section and the
+        ``junction`` fibre class.
 
     Raises
     ------
@@ -347,19 +390,20 @@ def load_params(
         A key that is not in :data:`SCHEMA` (or an ambiguous leaf name).
     ParameterError
         A value of the wrong type, NaN, or out of range.
+
+    Examples
+    --------
+    >>> from cellase.materials import load_params
+    >>> load_params(base="monolayer")["monolayer.n_cells"]
+    203
     """
     if isinstance(params, Parameters):
         return params.replace(overrides)
-    base_path = default_input_path("huvec")
-    raw = _flatten(_read_toml(base_path))
-    missing = set(SCHEMA) - set(raw)
-    if missing:  # pragma: no cover - guards the shipped file against the schema
-        raise ParameterError(f"{base_path} lacks keys {sorted(missing)}")
-    base = Parameters({k: _check_value(k, v) for k, v in raw.items()}, base_path)
+    defaults = _shipped(base)
     if params is None:
-        out = base
+        out = defaults
     elif isinstance(params, Mapping):
-        out = base.replace(params)
+        out = defaults.replace(params)
     else:
-        out = Parameters(base._flat, str(params)).replace(_read_toml(params))
+        out = Parameters(defaults._flat, str(params)).replace(_read_toml(params))
     return out.replace(overrides)

@@ -1,5 +1,6 @@
-"""Network generators: single endothelial cells (and, later, monolayers)."""
+"""Network generators: single endothelial cells and monolayers."""
 
 from .cell import endothelial_cell
+from .monolayer import monolayer
 
-__all__ = ["endothelial_cell"]
+__all__ = ["endothelial_cell", "monolayer"]

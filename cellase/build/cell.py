@@ -101,6 +101,7 @@ __all__ = [
     "network_to_atoms",
     "place_nucleus",
     "random_polygon",
+    "set_class_bonds",
 ]
 
 #: Random polygons drawn before giving up (a random hexagon is in convex
@@ -783,6 +784,38 @@ def cell_network(
     )
 
 
+def set_class_bonds(
+    atoms: Atoms,
+    bond_i: NDArray[np.int64],
+    bond_j: NDArray[np.int64],
+    fibre_class: NDArray[np.int8],
+    r0: NDArray[np.float64],
+    fibre_id: NDArray[np.int64],
+    params: Parameters,
+) -> None:
+    """Attach bonds whose activation and stiffness come from their class's law.
+
+    ``activation``, ``k_t`` and ``k_c`` of each bond are ``params.fibre(class)``
+    (see :func:`cellase.topology.set_bonds` for the other columns).
+    """
+    table = np.full((len(FIBRE_CLASSES), 3), np.nan)
+    for code in np.unique(fibre_class).tolist():
+        law = params.fibre(FIBRE_CLASSES[code])
+        table[code] = (law.a, law.K_t, law.K_c)
+    per_bond = table[fibre_class]
+    set_bonds(
+        atoms,
+        bond_i,
+        bond_j,
+        fibre_class=fibre_class,
+        r0=r0,
+        activation=per_bond[:, 0],
+        k_t=per_bond[:, 1],
+        k_c=per_bond[:, 2],
+        fibre_id=fibre_id,
+    )
+
+
 def network_to_atoms(net: CellNetwork, params: ParamsLike = None, cell_id: int = 0) -> Atoms:
     """Turn a :class:`CellNetwork` into an :class:`ase.Atoms` with its bonds.
 
@@ -813,22 +846,7 @@ def network_to_atoms(net: CellNetwork, params: ParamsLike = None, cell_id: int =
     atoms.new_array("fa", net.fa.astype(bool))
     atoms.new_array("cell_id", np.full(n, cell_id, dtype=np.int32))
     atoms.new_array("reference", pos3.copy())
-    table = np.full((len(FIBRE_CLASSES), 3), np.nan)
-    for code in np.unique(net.fibre_class).tolist():
-        law = params.fibre(FIBRE_CLASSES[code])
-        table[code] = (law.a, law.K_t, law.K_c)
-    per_bond = table[net.fibre_class]
-    set_bonds(
-        atoms,
-        net.bond_i,
-        net.bond_j,
-        fibre_class=net.fibre_class,
-        r0=net.r0,
-        activation=per_bond[:, 0],
-        k_t=per_bond[:, 1],
-        k_c=per_bond[:, 2],
-        fibre_id=net.fibre_id,
-    )
+    set_class_bonds(atoms, net.bond_i, net.bond_j, net.fibre_class, net.r0, net.fibre_id, params)
     atoms.info["cellase_convention"] = params.convention
     atoms.info["cellase_nucleus"] = net.nucleus.to_info()
     atoms.info["cellase_membrane"] = net.polygon.tolist()
