@@ -11,6 +11,7 @@ buckles in compression. See :class:`Newton`.
 from __future__ import annotations
 
 import warnings
+from dataclasses import fields
 
 import numpy as np
 import scipy.sparse as sp
@@ -19,8 +20,11 @@ from ase import Atoms
 from ase.constraints import FixAtoms, FixCartesian
 from ase.optimize.optimize import Optimizer
 from numpy.typing import NDArray
+from scipy.sparse.csgraph import connected_components
 
-__all__ = ["Newton", "fixed_dof_mask"]
+from .topology import Bonds, set_bonds
+
+__all__ = ["Newton", "fixed_dof_mask", "subnetwork"]
 
 
 def fixed_dof_mask(atoms: Atoms) -> NDArray:
@@ -86,6 +90,58 @@ def _resolve_solver(solver: str) -> str:
     return solver
 
 
+def subnetwork(
+    positions: NDArray, bonds: Bonds, nodes: NDArray, n_free: int, convention: str
+) -> Atoms:
+    """A piece of a network as an Atoms of its own: *bonds* among *nodes*.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (n, 3)
+        Positions of the whole network [µm].
+    bonds : Bonds
+        Bonds of the piece (indices into the whole network); both ends of
+        each must be among *nodes*.
+    nodes : ndarray of int
+        Atom indices of the piece, in the order of the new Atoms.
+    n_free : int
+        The first *n_free* nodes are free, the others held by ``FixAtoms``.
+    convention : str
+        Energy convention stored in ``info["cellase_convention"]``.
+
+    Returns
+    -------
+    ase.Atoms
+    """
+    order = np.argsort(nodes)
+    li = order[np.searchsorted(nodes[order], bonds.i)]
+    lj = order[np.searchsorted(nodes[order], bonds.j)]
+    sub = Atoms(positions=positions[nodes])
+    set_bonds(
+        sub,
+        li,
+        lj,
+        fibre_class=bonds.fibre_class,
+        r0=bonds.r0,
+        activation=bonds.activation,
+        k_t=bonds.k_t,
+        k_c=bonds.k_c,
+        fibre_id=bonds.fibre_id,
+    )
+    sub.info["cellase_convention"] = convention
+    sub.set_constraint(FixAtoms(indices=np.arange(n_free, len(nodes))))
+    return sub
+
+
+def _bond_subset(bonds: Bonds, mask: NDArray) -> Bonds:
+    return Bonds(**{f.name: getattr(bonds, f.name)[mask] for f in fields(bonds)})
+
+
+#: Iteration cap of one patch solve of the local refinement (a patch left
+#: unconverged is taken up again by the next round).
+LOCAL_STEPS = 200
+
+
 class Newton(Optimizer):
     """Sparse Newton minimiser with a modified Hessian and a backtracking line search.
 
@@ -124,6 +180,22 @@ class Newton(Optimizer):
     solver : {"auto", "splu", "cholmod"}
         Sparse direct solver; "auto" uses CHOLMOD where scikit-sparse is
         installed, else SciPy's SuperLU.
+    localize : {"auto", True, False}
+        Local refinement (default "auto": on where supported, i.e. with a
+        :class:`~cellase.calculators.NetworkCalculator` and ``FixAtoms``
+        constraints). Once the residual is concentrated — the nodes that
+        carry all but ``(local_eta · fmax)²`` of the squared force norm, grown
+        by ``local_rings`` bond rings, are at most ``local_fraction`` of the
+        free nodes — a step relaxes each connected patch of that region as a
+        network of its own (Newton, its neighbours held) to ``local_eta ·
+        fmax / √(patches)``, instead of a global step. Each patch solve
+        lowers the total energy (block coordinate descent), so the method
+        still converges to a minimum of the whole network; but the few slack
+        regions that converge slowly no longer cost a global factorisation
+        per iteration, nor hold the step length of the rest (monolayers:
+        ``benchmarks/README.md``).
+    local_fraction, local_rings, local_eta : float, int, float
+        Parameters of the local refinement (defaults 0.25, 3, 0.25).
 
     Attributes
     ----------
@@ -134,6 +206,9 @@ class Newton(Optimizer):
         Energy/force evaluations so far.
     n_modified : int
         Steps that fell back to the modified Hessian.
+    n_local_steps, n_local_iterations : int
+        Steps done by local refinement, and the Newton iterations of all
+        their patch solves.
 
     Examples
     --------
@@ -158,6 +233,10 @@ class Newton(Optimizer):
         modified: bool = True,
         norm: str = "max",
         solver: str = "auto",
+        localize: bool | str = "auto",
+        local_fraction: float = 0.25,
+        local_rings: int = 3,
+        local_eta: float = 0.25,
         **kwargs,
     ):
         if norm not in ("max", "l2"):
@@ -174,6 +253,19 @@ class Newton(Optimizer):
         self.n_factorizations = 0
         self.n_evaluations = 0
         self.n_modified = 0
+        self.n_local_steps = 0
+        self.n_local_iterations = 0
+        if localize not in ("auto", True, False):
+            raise ValueError(f"localize must be 'auto', True or False, got {localize!r}")
+        if not 0.0 < local_fraction <= 1.0:
+            raise ValueError(f"local_fraction must be in (0, 1], got {local_fraction!r}")
+        if not (isinstance(local_rings, int) and local_rings >= 1):
+            raise ValueError(f"local_rings must be an integer >= 1, got {local_rings!r}")
+        if not 0.0 < local_eta < 1.0:
+            raise ValueError(f"local_eta must be in (0, 1), got {local_eta!r}")
+        self.local_fraction = float(local_fraction)
+        self.local_rings = local_rings
+        self.local_eta = float(local_eta)
         super().__init__(atoms, logfile=logfile, trajectory=trajectory, **kwargs)
         if not hasattr(atoms.calc, "get_hessian"):
             raise TypeError(
@@ -182,10 +274,34 @@ class Newton(Optimizer):
             )
         fixed = fixed_dof_mask(atoms)
         self._free = np.flatnonzero(~fixed.ravel())
+        self._adjacency = None
+        self.localize = self._localizable(atoms, fixed, localize)
+
+    def _localizable(self, atoms: Atoms, fixed: NDArray, localize: bool | str) -> bool:
+        from .calculators.network import NetworkCalculator
+
+        if localize is False:
+            return False
+        why = None
+        if type(atoms.calc) is not NetworkCalculator:
+            why = f"needs a NetworkCalculator, not {type(atoms.calc).__name__}"
+        elif np.any(fixed[:, 0] != fixed[:, 1]):
+            why = "needs whole nodes held (FixAtoms), not single coordinates"
+        if why is not None:
+            if localize is True:
+                raise ValueError(f"localize=True: local refinement {why}")
+            return False
+        return True
 
     def todict(self):
         d = super().todict()
-        d.update(shift=self.shift, modified=self.modified, norm=self.norm, solver=self.solver)
+        d.update(
+            shift=self.shift,
+            modified=self.modified,
+            norm=self.norm,
+            solver=self.solver,
+            localize=self.localize,
+        )
         return d
 
     def gradient_converged(self, gradient: NDArray) -> bool:
@@ -228,6 +344,11 @@ class Newton(Optimizer):
         e0, f0 = self._evaluate(pos0)
         if free.size == 0:
             return
+        if self.localize and getattr(self, "fmax", None) is not None:
+            patch = self._local_patches(f0)
+            if patch is not None:
+                self._local_step(pos0, f0, patch)
+                return
         p = self._newton_direction(f0)
         disp = np.zeros(2 * len(atoms))
         disp[free] = p
@@ -235,6 +356,103 @@ class Newton(Optimizer):
         if largest > self.maxstep:
             p *= self.maxstep / largest
         self._line_search(pos0, e0, f0, p)
+
+    # -- local refinement -------------------------------------------------------
+    def _local_patches(self, f: NDArray) -> NDArray | None:
+        """Patch label of every node (-1: none), or None when a global step is due.
+
+        The region is the set of nodes carrying all but ``(local_eta fmax)²``
+        of the squared force norm (l2 norm) or each above ``local_eta fmax``
+        (max norm), grown by ``local_rings`` bond rings, free nodes only; its
+        patches are its connected components.
+        """
+        n = len(self.atoms)
+        if self._adjacency is None:
+            bonds = self.atoms.calc.bonds(self.atoms)
+            adj = sp.coo_matrix((np.ones(len(bonds.i)), (bonds.i, bonds.j)), shape=(n, n))
+            self._adjacency = (adj + adj.T).tocsr()
+        full = np.zeros(2 * n)
+        full[self._free] = f
+        f2 = (full.reshape(n, 2) ** 2).sum(axis=1)
+        free_node = np.zeros(n, bool)
+        free_node[self._free // 2] = True
+        budget = self.local_eta * self.fmax
+        if self.norm == "l2":
+            order = np.argsort(f2)[::-1]
+            tail = np.cumsum(f2[order][::-1])[::-1]  # force² of order[k:]
+            k = int(np.searchsorted(-tail, -(budget**2)))  # first k with tail <= budget²
+            active = np.zeros(n, bool)
+            active[order[:k]] = True
+        else:
+            active = f2 > budget**2
+        region = active.copy()
+        for _ in range(self.local_rings):
+            region |= (self._adjacency @ region.astype(np.float64)) > 0
+        region &= free_node
+        if not region.any() or region.sum() > self.local_fraction * free_node.sum():
+            return None
+        nodes = np.flatnonzero(region)
+        _, label = connected_components(self._adjacency[nodes][:, nodes], directed=False)
+        patch = np.full(n, -1, dtype=np.int64)
+        patch[nodes] = label
+        return patch
+
+    def _local_step(self, pos0: NDArray, f: NDArray, patch: NDArray) -> None:
+        """Relax each patch with its bonded neighbours held; write the result back.
+
+        Patches whose residuals together stay within half the budget are left
+        for later; the others are solved to their share of the other half, or
+        100× down from where they start if that is looser (the next round
+        continues).
+        """
+        calc = self.atoms.calc
+        bonds = calc.bonds(self.atoms)
+        conv = calc.convention_for(self.atoms)
+        n = len(pos0)
+        full = np.zeros(2 * n)
+        full[self._free] = f
+        n_patch = int(patch.max()) + 1
+        r2 = np.bincount(patch[patch >= 0], (full.reshape(n, 2) ** 2).sum(1)[patch >= 0], n_patch)
+        half = 0.5 * self.local_eta * self.fmax
+        by_size = np.argsort(r2)
+        skip = np.zeros(n_patch, bool)
+        skip[by_size[np.cumsum(r2[by_size]) <= half**2]] = True
+        todo = np.flatnonzero(~skip)
+        floor = half / np.sqrt(max(len(todo), 1))
+        # every bond touching a patch belongs to exactly one (patches are components)
+        owner = np.where(patch[bonds.i] >= 0, patch[bonds.i], patch[bonds.j])
+        touch = owner >= 0
+        sub_bonds = _bond_subset(bonds, touch)
+        owner = owner[touch]
+        by_owner = np.argsort(owner, kind="stable")
+        starts = np.searchsorted(owner[by_owner], np.arange(n_patch + 1))
+        pos = pos0.copy()
+        for p in todo.tolist():
+            rows = by_owner[starts[p] : starts[p + 1]]
+            pb = _bond_subset(sub_bonds, rows)
+            ends = np.unique(np.concatenate([pb.i, pb.j]))
+            inside = patch[ends] == p
+            nodes = np.concatenate([ends[inside], ends[~inside]])
+            n_in = int(inside.sum())
+            sub = subnetwork(pos, pb, nodes, n_in, conv)
+            sub.calc = type(calc)(**calc.parameters)
+            opt = Newton(
+                sub,
+                maxstep=self.maxstep,
+                shift=self.shift,
+                modified=self.modified,
+                norm=self.norm,
+                solver=self.solver,
+                localize=False,
+            )
+            opt.run(fmax=max(floor, 1e-2 * float(np.sqrt(r2[p]))), steps=LOCAL_STEPS)
+            pos[nodes[:n_in]] = sub.positions[:n_in]
+            self.n_local_iterations += opt.nsteps
+            self.n_factorizations += opt.n_factorizations
+            self.n_evaluations += opt.n_evaluations
+            self.n_modified += opt.n_modified
+        self.n_local_steps += 1
+        self.atoms.set_positions(pos, apply_constraint=False)
 
     def _line_search(self, pos0: NDArray, e0: float, f0: NDArray, p: NDArray) -> None:
         """Move to ``pos0 + α p`` with α near the line minimum.
