@@ -1,14 +1,17 @@
 """The ``cellase`` command.
 
 ``cellase relax [INPUT.toml]`` builds a cell from an input file (default: the
-shipped HUVEC input), relaxes it under activation at the requested substrate
-area strains and prints a summary; ``cellase info`` reports versions.
+shipped HUVEC input) — or a monolayer, if the input has a ``[monolayer]``
+section like ``inputs/monolayer.toml`` — relaxes it under activation at the
+requested substrate area strains and prints a summary; ``cellase info``
+reports versions.
 
 Examples
 --------
 .. code-block:: console
 
     $ cellase relax inputs/huvec.toml --seed 1 --area-strain 0 0.1 --out relaxed
+    $ cellase relax inputs/monolayer.toml --set n_cells=20 --set area=98520 --fixed-edge
     $ cellase relax --set min_fibre_length=0 --set fibres.cortex.K_t=37.8
 """
 
@@ -41,17 +44,37 @@ def _parse_set(items: Sequence[str]) -> dict:
     return out
 
 
+def _read_input(path: str) -> dict:
+    """The raw TOML of an input file (to see which kind of network it describes)."""
+    from .errors import ParameterError
+
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterError(f"{path}: not valid TOML: {exc}") from None
+
+
 def _cmd_relax(args: argparse.Namespace) -> int:
     import numpy as np
 
     from . import io
-    from .build import endothelial_cell
+    from .build import endothelial_cell, monolayer
     from .materials import load_params
-    from .relaxation import relax
+    from .relaxation import DEFAULT_ENGINE, relax
     from .topology import format_summary, summary
 
-    params = load_params(args.input, overrides=_parse_set(args.set))
-    cell = endothelial_cell(params=params, seed=args.seed)
+    is_layer = args.input is not None and "monolayer" in _read_input(args.input)
+    params = load_params(
+        args.input, overrides=_parse_set(args.set), base="monolayer" if is_layer else "huvec"
+    )
+    if is_layer:
+        cell = monolayer(params=params, seed=args.seed)
+    else:
+        if args.fixed_edge:
+            raise CellaseError("--fixed-edge needs a monolayer input (a [monolayer] section)")
+        cell = endothelial_cell(params=params, seed=args.seed)
+    engine = DEFAULT_ENGINE if args.engine == "auto" else args.engine
     info = summary(cell)
     print(f"cellase relax: {params.source} (seed {args.seed})")
     print(format_summary(info))
@@ -61,11 +84,13 @@ def _cmd_relax(args: argparse.Namespace) -> int:
         io.write(out_dir / "cell.h5", cell)
     rows = []
     for eps in args.area_strain:
-        res = relax(cell, area_strain=eps, engine=args.engine, fmax=args.fmax)
+        res = relax(
+            cell, area_strain=eps, engine=engine, fmax=args.fmax, fixed_edge=args.fixed_edge
+        )
         f = np.linalg.norm(res.fa_forces, axis=1)
         row = {
             "area_strain": eps,
-            "engine": args.engine,
+            "engine": engine,
             "converged": res.converged,
             "residual_nN": res.residual,
             "n_iter": res.n_iter,
@@ -131,8 +156,14 @@ def build_parser() -> argparse.ArgumentParser:
         prog="cellase", description="Discrete network models of cells and virtual TFM."
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("relax", help="build a cell from an input file and relax it")
-    p.add_argument("input", nargs="?", default=None, help="TOML input (default: shipped HUVEC)")
+    p = sub.add_parser("relax", help="build a cell or monolayer from an input file and relax it")
+    p.add_argument(
+        "input",
+        nargs="?",
+        default=None,
+        help="TOML input (default: shipped HUVEC; one with a [monolayer] section builds a "
+        "monolayer, e.g. inputs/monolayer.toml)",
+    )
     p.add_argument("--seed", type=int, default=0, help="network seed (default 0)")
     p.add_argument(
         "--area-strain",
@@ -141,7 +172,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=[0.0, 0.1],
         help="substrate area strains to relax at (default: 0 0.1)",
     )
-    p.add_argument("--engine", default="newton", help="newton (default), fire or lbfgs")
+    p.add_argument(
+        "--engine",
+        default="auto",
+        help="auto (default: the fastest, newton), newton, lammps, lammps-fire, fire or lbfgs",
+    )
+    p.add_argument(
+        "--fixed-edge",
+        action="store_true",
+        help="monolayers: also hold the nodes on the domain boundary",
+    )
     p.add_argument("--fmax", type=float, default=1e-3, help="force tolerance, nN (2-norm)")
     p.add_argument(
         "--set",

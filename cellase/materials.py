@@ -126,7 +126,9 @@ def _fibre_specs() -> dict[str, _Spec]:
     out = {}
     for cls in FIBRE_CLASSES:
         req = cls != "junction"  # junctions exist in monolayers only
-        out[f"fibres.{cls}.K_t"] = _Spec("float", 0.0, 1e9, doc="tensile stiffness [nN]", required=req)
+        out[f"fibres.{cls}.K_t"] = _Spec(
+            "float", 0.0, 1e9, doc="tensile stiffness [nN]", required=req
+        )
         out[f"fibres.{cls}.K_c"] = _Spec(
             "float", 0.0, 1e9, doc="compressive stiffness [nN]", required=req
         )
@@ -228,7 +230,7 @@ def _check_value(key: str, v: Any) -> Any:
         )
         if not ok:
             want = "[x, y]" if s.kind == "point" else "a list of >= 3 vertices [[x, y], ...]"
-            raise ParameterError(f"{key} = {v!r} must be \"random\" or {want} of finite numbers")
+            raise ParameterError(f'{key} = {v!r} must be "random" or {want} of finite numbers')
         out = [[float(x) for x in p] for p in pts]
         return out[0] if s.kind == "point" else out
     raise AssertionError(s.kind)  # pragma: no cover
@@ -301,9 +303,7 @@ class Parameters(Mapping[str, Any]):
         if f"fibres.{cls}.K_t" not in self._flat:
             fibre_code(cls)  # raises for an unknown class name
             hint = " (monolayer inputs define it: inputs/monolayer.toml)" * (cls == "junction")
-            raise ParameterError(
-                f"fibre class {cls!r} has no parameters in {self.source}{hint}"
-            )
+            raise ParameterError(f"fibre class {cls!r} has no parameters in {self.source}{hint}")
         return FibreLaw(*(self._flat[f"fibres.{cls}.{k}"] for k in ("K_t", "K_c", "a")))
 
     def to_dict(self) -> dict[str, Any]:

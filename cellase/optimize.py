@@ -42,8 +42,7 @@ def fixed_dof_mask(atoms: Atoms) -> NDArray:
             fixed[c.index] |= np.asarray(c.mask, bool)
         else:
             raise NotImplementedError(
-                f"Newton supports FixAtoms and FixCartesian constraints, not "
-                f"{type(c).__name__}"
+                f"Newton supports FixAtoms and FixCartesian constraints, not {type(c).__name__}"
             )
     return fixed[:, :2]
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from ase import Atoms
@@ -17,10 +17,22 @@ from .errors import ConvergenceError, ParameterError, TopologyError
 from .optimize import Newton
 from .topology import get_topology
 
-__all__ = ["ENGINES", "RelaxResult", "ase_optimizer", "fa_stretch", "prepare", "relax"]
+__all__ = [
+    "DEFAULT_ENGINE",
+    "ENGINES",
+    "RelaxResult",
+    "ase_optimizer",
+    "fa_stretch",
+    "prepare",
+    "relax",
+]
 
-#: Engines accepted by :func:`relax`.
-ENGINES: tuple[str, ...] = ("newton", "fire", "lbfgs", "lammps", "lammps-fire")
+#: Engines accepted by :func:`relax` ("auto" resolves to :data:`DEFAULT_ENGINE`).
+ENGINES: tuple[str, ...] = ("auto", "newton", "fire", "lbfgs", "lammps", "lammps-fire")
+
+#: The fastest engine measured, for single cells and monolayers alike
+#: (``benchmarks/README.md``): Newton with local refinement.
+DEFAULT_ENGINE = "newton"
 
 
 def ase_optimizer(engine: str):
@@ -66,7 +78,13 @@ class RelaxResult:
     area_strain : float
         The substrate area strain of the load case.
     engine : str
-        The engine used.
+        The engine used ("auto" resolved).
+    edge_indices : ndarray of int
+        Atom indices of the domain-edge nodes held with ``fixed_edge=True``
+        (empty otherwise).
+    edge_forces : ndarray, shape (n_edge, 2)
+        Force the network exerts on each of them [nN]; with ``fa_forces`` it
+        sums to zero.
     """
 
     atoms: Atoms
@@ -79,6 +97,8 @@ class RelaxResult:
     energy: float
     area_strain: float
     engine: str
+    edge_indices: NDArray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
+    edge_forces: NDArray = field(default_factory=lambda: np.empty((0, 2)))
 
     def __repr__(self) -> str:
         return (
@@ -102,26 +122,46 @@ def fa_stretch(area_strain: float) -> float:
     return math.sqrt(1.0 + eps)
 
 
-def prepare(atoms: Atoms, area_strain: float = 0.0) -> Atoms:
+def prepare(atoms: Atoms, area_strain: float = 0.0, fixed_edge: bool = False) -> Atoms:
     """The initial state of the cell problem, as a new Atoms.
 
     Every node is mapped affinely from its reference position X to
     ``√(1 + ε_A) X`` — the equibiaxial substrate stretch about the origin of
-    the cell's frame (the generators put the membrane polygon's area centroid
-    at the origin) — so the FA nodes carry their prescribed displacement
-    ``u₀ = (√(1 + ε_A) − 1) X`` (SPEC §4), and they are held there by
-    ``FixAtoms``. Activation is switched on by the calculator attached
-    (:class:`~cellase.calculators.NetworkCalculator` with ``activated=True``).
+    the cell's frame (the generators put the membrane polygon's area centroid,
+    or a monolayer's domain centre, at the origin) — so the FA nodes carry
+    their prescribed displacement ``u₀ = (√(1 + ε_A) − 1) X`` (SPEC §4), and
+    they are held there by ``FixAtoms``. Activation is switched on by the
+    calculator attached (:class:`~cellase.calculators.NetworkCalculator`
+    with ``activated=True``).
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        A cell or monolayer network (not modified).
+    area_strain : float
+        Equibiaxial substrate area strain ε_A (> -1).
+    fixed_edge : bool
+        Monolayers: also hold the membrane nodes on the domain boundary
+        (``atoms.arrays["domain_edge"]``) at their stretched positions, as if
+        the monolayer continued beyond the domain.
     """
     stretch = fa_stretch(area_strain)
     get_topology(atoms)  # raises a clear error for Atoms without bonds
     if "fa" not in atoms.arrays or not np.any(atoms.arrays["fa"]):
         raise TopologyError("the network has no FA nodes (atoms.arrays['fa']): nothing holds it")
+    held = np.asarray(atoms.arrays["fa"], bool)
+    if fixed_edge:
+        if "domain_edge" not in atoms.arrays:
+            raise TopologyError(
+                "fixed_edge=True needs the domain-edge nodes of a monolayer "
+                "(atoms.arrays['domain_edge'], from cellase.build.monolayer)"
+            )
+        held = held | np.asarray(atoms.arrays["domain_edge"], bool)
     out = atoms.copy()
     ref = np.asarray(out.arrays["reference"], float)
     out.set_constraint()
     out.set_positions(stretch * ref, apply_constraint=False)
-    out.set_constraint(FixAtoms(mask=np.asarray(out.arrays["fa"], bool)))
+    out.set_constraint(FixAtoms(mask=held))
     return out
 
 
@@ -132,10 +172,11 @@ def _free_residual(atoms: Atoms) -> float:
 def relax(
     atoms: Atoms,
     area_strain: float = 0.0,
-    engine: str = "newton",
+    engine: str = "auto",
     fmax: float = 1e-3,
     steps: int | None = None,
     *,
+    fixed_edge: bool = False,
     convention: str | None = None,
     logfile: str | None = None,
     raise_on_failure: bool = False,
@@ -150,8 +191,11 @@ def relax(
         Equibiaxial substrate area strain ε_A: 0.0 or 0.1 in SPEC §4 (any
         value > -1). FAs are displaced by ``(√(1 + ε_A) − 1) X`` about the
         origin of the cell's frame (see :func:`prepare`).
-    engine : {"newton", "fire", "lbfgs", "lammps", "lammps-fire"}
-        ``"newton"``: :class:`cellase.optimize.Newton` (exact, fast).
+    engine : {"auto", "newton", "fire", "lbfgs", "lammps", "lammps-fire"}
+        ``"auto"`` (default): the fastest engine measured,
+        :data:`DEFAULT_ENGINE`, for cells and monolayers.
+        ``"newton"``: :class:`cellase.optimize.Newton` (exact, fast; with
+        local refinement of the last slowly converging patches).
         ``"lammps"``, ``"lammps-fire"``: LAMMPS' own minimiser in one call
         (CG with ``min_modify line forcezero`` — the reference's settings — or
         FIRE; FAs held by ``fix setforce 0 0 0``) through
@@ -164,6 +208,9 @@ def relax(
         The default 1e-3 nN is the reference's 1 pN.
     steps : int, optional
         Iteration cap (default 1000 for Newton, 10⁵ for FIRE/LBFGS, 10⁶ for LAMMPS).
+    fixed_edge : bool
+        Monolayers: also hold the nodes on the domain boundary (see
+        :func:`prepare`).
     convention : {"force-strain", "printed"}, optional
         Energy convention; default: the network's own.
     logfile : str, optional
@@ -188,7 +235,8 @@ def relax(
         raise ParameterError(f"engine {engine!r} is not known; valid: {', '.join(ENGINES)}")
     if not (isinstance(fmax, int | float) and fmax > 0):
         raise ParameterError(f"fmax = {fmax!r} must be a positive force [nN]")
-    work = prepare(atoms, area_strain)
+    engine = DEFAULT_ENGINE if engine == "auto" else engine
+    work = prepare(atoms, area_strain, fixed_edge=fixed_edge)
     if engine.startswith("lammps"):
         from .calculators import LammpsCalculator
 
@@ -227,10 +275,14 @@ def relax(
             raise ConvergenceError(msg)
         warnings.warn(msg, RuntimeWarning, stacklevel=2)
     fa_idx = np.flatnonzero(work.arrays["fa"])
+    edge_idx = np.empty(0, dtype=np.int64)
+    if fixed_edge:
+        edge_idx = np.flatnonzero(work.arrays["domain_edge"] & ~work.arrays["fa"])
+    forces = work.get_forces(apply_constraint=False)[:, :2]
     return RelaxResult(
         atoms=work,
         fa_indices=fa_idx,
-        fa_forces=work.get_forces(apply_constraint=False)[fa_idx, :2].copy(),
+        fa_forces=forces[fa_idx].copy(),
         residual=residual,
         n_iter=int(n_iter),
         wall_time=wall,
@@ -238,4 +290,6 @@ def relax(
         energy=float(work.get_potential_energy()),
         area_strain=float(area_strain),
         engine=engine,
+        edge_indices=edge_idx,
+        edge_forces=forces[edge_idx].copy(),
     )

@@ -131,10 +131,8 @@ def _clipped_voronoi(seeds: NDArray[np.float64], side: float) -> Tessellation:
         v = verts[region]
         order = np.argsort(np.arctan2(*(v - v.mean(axis=0)).T[::-1]))
         region, v = region[order], v[order]
-        nb = np.array(
-            [across[(c, *sorted((int(a), int(b))))] for a, b in zip(region, np.roll(region, -1))],
-            dtype=np.int64,
-        )
+        ends = zip(region.tolist(), np.roll(region, -1).tolist(), strict=True)
+        nb = np.array([across[(c, min(a, b), max(a, b))] for a, b in ends], dtype=np.int64)
         # drop coinciding vertices (the zero-length edge between them)
         keep = np.hypot(*(np.roll(v, -1, axis=0) - v).T) > VERTEX_MERGE_TOL
         polygons.append(v[keep])
@@ -352,8 +350,9 @@ def monolayer(
         ``domain_edge`` (membrane nodes on the domain boundary); bonds in
         ``info["cellase_topology"]`` with class ``junction`` between cells;
         ``info["cellase_membranes"]`` and ``info["cellase_nuclei"]`` (per cell,
-        indexed by ``cell_id``) and ``info["cellase_monolayer"]`` (domain,
-        δ, counts).
+        indexed by ``cell_id``) and ``info["cellase_monolayer"]`` (``domain``
+        [x0, y0, x1, y1], ``delta``, ``n_junctions``, ``neighbours``: the
+        pairs of cells that share a tessellation edge).
 
     Raises
     ------
@@ -470,5 +469,8 @@ def _assemble(
         "domain": [-h, -h, h, h],
         "delta": float(delta),
         "n_junctions": int(len(ji)),
+        "neighbours": sorted(
+            [a, int(b)] for a, nb in enumerate(tess.neighbours) for b in nb.tolist() if b > a
+        ),
     }
     return atoms
