@@ -274,6 +274,7 @@ class Newton(Optimizer):
         fixed = fixed_dof_mask(atoms)
         self._free = np.flatnonzero(~fixed.ravel())
         self._adjacency = None
+        self._block_cache = None
         self.localize = self._localizable(atoms, fixed, localize)
 
     def _localizable(self, atoms: Atoms, fixed: NDArray, localize: bool | str) -> bool:
@@ -310,10 +311,38 @@ class Newton(Optimizer):
 
     # ------------------------------------------------------------------
     def _shifted_hessian(self, modified: bool) -> sp.csc_matrix:
+        """``H + σ I`` on the free DOFs, as CSC.
+
+        The free-DOF block is cut out of the full Hessian by an index map
+        computed once per sparsity pattern (the calculator's
+        :class:`~cellase.calculators.network.HessianPattern` keeps it fixed),
+        not by sparse slicing on every step.
+        """
         free = self._free
-        h = self.atoms.calc.get_hessian(self.atoms, modified=modified)[free][:, free].tocsc()
-        scale = max(float(np.mean(np.abs(h.diagonal()))), np.finfo(float).tiny)
-        return (h + self.shift * scale * sp.identity(len(free), format="csc")).tocsc()
+        h = self.atoms.calc.get_hessian(self.atoms, modified=modified)
+        cache = self._block_cache
+        if cache is None or cache[0] is not h.indices or cache[1] is not h.indptr:
+            marker = sp.csr_matrix(
+                (np.arange(1, h.nnz + 1, dtype=np.float64), h.indices, h.indptr), shape=h.shape
+            )
+            block = marker[free][:, free].tocsc()
+            block.sort_indices()
+            take = block.data.astype(np.int64) - 1
+            rows = np.repeat(np.arange(len(free)), np.diff(block.indptr))
+            diag = np.flatnonzero(block.indices == rows)
+            if len(diag) != len(free):  # a free node without bonds: no diagonal entry
+                diag = None
+            cache = (h.indices, h.indptr, take, block.indices, block.indptr, diag)
+            self._block_cache = cache
+        _, _, take, indices, indptr, diag = cache
+        if diag is None:
+            sub = h[free][:, free].tocsc()
+            scale = max(float(np.mean(np.abs(sub.diagonal()))), np.finfo(float).tiny)
+            return (sub + self.shift * scale * sp.identity(len(free), format="csc")).tocsc()
+        data = h.data[take]
+        scale = max(float(np.mean(np.abs(data[diag]))), np.finfo(float).tiny)
+        data[diag] += self.shift * scale
+        return sp.csc_matrix((data, indices, indptr), shape=(len(free), len(free)))
 
     def _newton_direction(self, f: NDArray) -> NDArray:
         """Solve H p = f with the exact Hessian where it is positive definite, else modified."""

@@ -6,6 +6,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass, field
+from os import PathLike
 
 import numpy as np
 from ase import Atoms
@@ -177,6 +178,8 @@ def relax(
     steps: int | None = None,
     *,
     fixed_edge: bool = False,
+    trajectory: str | PathLike | None = None,
+    trajectory_interval: int = 10,
     convention: str | None = None,
     logfile: str | None = None,
     raise_on_failure: bool = False,
@@ -211,6 +214,14 @@ def relax(
     fixed_edge : bool
         Monolayers: also hold the nodes on the domain boundary (see
         :func:`prepare`).
+    trajectory : str or path, optional
+        Write the relaxation as ``<stem>.data`` (LAMMPS data: topology, bond
+        types by fibre class) + ``<stem>.dcd`` (frames), which MDAnalysis
+        reads together (:func:`cellase.io.read_trajectory`): the start, every
+        *trajectory_interval*-th optimiser step and the minimum. The LAMMPS
+        engines run their minimiser in one call: start and minimum only.
+    trajectory_interval : int
+        Optimiser steps between frames (default 10).
     convention : {"force-strain", "printed"}, optional
         Energy convention; default: the network's own.
     logfile : str, optional
@@ -244,8 +255,15 @@ def relax(
     else:
         work.calc = NetworkCalculator(activated=True, convention=convention)
 
+    writer = None
+    if trajectory is not None:
+        from .io import TrajectoryWriter
+
+        writer = TrajectoryWriter(trajectory, work, interval=trajectory_interval)
     t0 = time.perf_counter()
     if engine.startswith("lammps"):
+        if writer is not None:
+            writer.write(step=0)
         cap = 10**6 if steps is None else steps
         stats = work.calc.minimize(
             work, fmax=fmax, style="fire" if engine == "lammps-fire" else "cg", steps=cap
@@ -253,6 +271,8 @@ def relax(
         n_iter = stats.n_iter
     elif engine == "newton":
         opt = Newton(work, logfile=logfile, norm="l2")
+        if writer is not None:
+            writer.attach(opt)
         opt.run(fmax=fmax, steps=1000 if steps is None else steps)
         n_iter = opt.nsteps
     else:
@@ -260,9 +280,13 @@ def relax(
         # same stopping test as Newton: the 2-norm of the (constrained) gradient ASE has
         # already computed, i.e. of the free-node forces
         opt.gradient_converged = lambda g: bool(np.linalg.norm(g) < fmax)
+        if writer is not None:
+            writer.attach(opt)
         opt.run(fmax=fmax, steps=10**5 if steps is None else steps)
         n_iter = opt.nsteps
     wall = time.perf_counter() - t0
+    if writer is not None:
+        writer.finish(work, step=int(n_iter))
 
     residual = _free_residual(work)
     converged = residual < fmax

@@ -313,3 +313,22 @@ def test_local_refinement_reaches_the_same_minimum(small):
     # < 0.1 µm), the rest must coincide
     diff = np.linalg.norm(out[True][0] - out[False][0], axis=1)
     assert np.quantile(diff, 0.99) < 1e-6 and diff.max() < 0.1
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_relax_writes_a_trajectory_mdanalysis_reads(small, tmp_path):
+    pytest.importorskip("MDAnalysis")
+    res = cellase.relax(small, area_strain=0.1, trajectory=tmp_path / "run", trajectory_interval=3)
+    u = io.read_trajectory(tmp_path / "run")
+    assert len(u.atoms) == len(small)
+    # frames: step 0, every 3rd step, and the minimum
+    assert len(u.trajectory) == len(set(range(0, res.n_iter + 1, 3)) | {res.n_iter})
+    u.trajectory[0]
+    start = np.sqrt(1.1) * small.arrays["reference"]
+    assert np.allclose(u.atoms.positions, start.astype(np.float32), atol=1e-4)
+    u.trajectory[-1]
+    assert np.allclose(u.atoms.positions, res.atoms.positions.astype(np.float32), atol=1e-4)
+    b = get_bonds(small)
+    junction_type = [t for t, c in io.bond_type_names().items() if c == "junction"]
+    n_junction = sum(str(bond.type) in junction_type for bond in u.bonds)
+    assert n_junction == int(_class(b, "junction").sum())

@@ -12,7 +12,13 @@ from .. import law
 from ..errors import GeometryError, TopologyError
 from ..topology import TOPOLOGY_KEY, Bonds, get_bonds, get_topology
 
-__all__ = ["BondNetworkCalculator", "NetworkCalculator", "assemble_hessian", "check_positions"]
+__all__ = [
+    "BondNetworkCalculator",
+    "HessianPattern",
+    "NetworkCalculator",
+    "assemble_hessian",
+    "check_positions",
+]
 
 
 def check_positions(positions: NDArray) -> None:
@@ -24,6 +30,49 @@ def check_positions(positions: NDArray) -> None:
             f"atom {k} has a non-finite position {positions[k].tolist()}: "
             f"{int(bad.sum())} atom(s) are not finite (NaN or inf); positions must be finite µm"
         )
+
+
+class HessianPattern:
+    """The sparsity pattern of a network's in-plane Hessian, built once.
+
+    Assembling the Hessian by COO → CSR conversion sorts all 16 entries of
+    every bond on each call; with the pattern (and the position of each
+    entry in it) computed once per topology, an assembly is a single
+    ``bincount``. Every matrix made from one pattern shares its ``indptr``
+    and ``indices`` arrays (so consumers can cache work on the pattern).
+
+    Parameters
+    ----------
+    i, j : ndarray of int
+        Atom indices of the bond ends.
+    n_atoms : int
+        Number of atoms; the matrix is (2 n_atoms) × (2 n_atoms), DOF ``2 a + c``.
+    """
+
+    def __init__(self, i: NDArray, j: NDArray, n_atoms: int):
+        n2 = 2 * n_atoms
+        c = np.arange(2)
+        # rows/cols of the four 2×2 blocks of each bond: (i,i) +k, (j,j) +k, (i,j) −k, (j,i) −k
+        keys = []
+        for a, b in ((i, i), (j, j), (i, j), (j, i)):
+            rows = (2 * a[:, None, None] + c[None, :, None]).repeat(2, axis=2)
+            cols = (2 * b[:, None, None] + c[None, None, :]).repeat(2, axis=1)
+            keys.append((rows.astype(np.int64) * n2 + cols).ravel())
+        unique, self._slot = np.unique(np.concatenate(keys), return_inverse=True)
+        rows = unique // n2
+        self.indices = (unique % n2).astype(np.int32 if n2 < 2**31 else np.int64)
+        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n2))]).astype(
+            self.indices.dtype
+        )
+        self.shape = (n2, n2)
+        self.n_bonds = len(i)
+
+    def assemble(self, k: NDArray) -> sp.csr_matrix:
+        """The Hessian from per-bond 2×2 stiffness blocks ``k`` (m, 2, 2) [nN/µm]."""
+        k = np.asarray(k, dtype=float).reshape(self.n_bonds, 4)
+        vals = np.concatenate([k, k, -k, -k]).ravel()
+        data = np.bincount(self._slot, weights=vals, minlength=len(self.indices))
+        return sp.csr_matrix((data, self.indices, self.indptr), shape=self.shape, copy=False)
 
 
 def assemble_hessian(bonds: Bonds, k: NDArray, n_atoms: int) -> sp.csr_matrix:
@@ -41,21 +90,11 @@ def assemble_hessian(bonds: Bonds, k: NDArray, n_atoms: int) -> sp.csr_matrix:
     Returns
     -------
     scipy.sparse.csr_matrix
+        With sorted indices and no duplicates; explicit zeros where bond
+        blocks cancel are kept (the pattern is that of the bond graph). For
+        repeated assembly on one topology use :class:`HessianPattern`.
     """
-    i, j = bonds.i, bonds.j
-    c = np.arange(2)
-    # rows/cols of the four 2×2 blocks of each bond: (i,i) +k, (j,j) +k, (i,j) −k, (j,i) −k
-    ends = [(i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)]
-    rows, cols, vals = [], [], []
-    for a, b, sign in ends:
-        rows.append((2 * a[:, None, None] + c[None, :, None]).repeat(2, axis=2).ravel())
-        cols.append((2 * b[:, None, None] + c[None, None, :]).repeat(2, axis=1).ravel())
-        vals.append((sign * k).ravel())
-    h = sp.coo_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(2 * n_atoms, 2 * n_atoms),
-    )
-    return h.tocsr()
+    return HessianPattern(bonds.i, bonds.j, n_atoms).assemble(k)
 
 
 class BondNetworkCalculator(Calculator):
@@ -136,6 +175,7 @@ class NetworkCalculator(BondNetworkCalculator):
     def __init__(self, activated: bool = True, convention: str | None = None, **kwargs):
         super().__init__(activated=activated, convention=convention, **kwargs)
         self._bond_cache: tuple | None = None
+        self._pattern: HessianPattern | None = None
 
     def bonds(self, atoms: Atoms) -> Bonds:
         """Resolved bonds of *atoms*, cached while topology and node ids are unchanged."""
@@ -146,6 +186,7 @@ class NetworkCalculator(BondNetworkCalculator):
             return cache[2]
         bonds = get_bonds(atoms)
         self._bond_cache = (topo, ids.copy(), bonds)
+        self._pattern = None
         return bonds
 
     def _law_args(self, atoms: Atoms, positions: NDArray):
@@ -212,4 +253,6 @@ class NetworkCalculator(BondNetworkCalculator):
             raise ValueError("get_hessian needs Atoms (none calculated yet)")
         b, d, args = self._law_args(atoms, atoms.get_positions())
         k = law.bond_stiffness(d, *args, modified=modified)
-        return assemble_hessian(b, k, len(atoms))
+        if self._pattern is None or self._pattern.shape[0] != 2 * len(atoms):
+            self._pattern = HessianPattern(b.i, b.j, len(atoms))
+        return self._pattern.assemble(k)
