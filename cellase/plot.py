@@ -249,12 +249,28 @@ def plot_network(
     if show_fa and "fa" in atoms.arrays:
         fa = np.asarray(atoms.arrays["fa"], dtype=bool)
         if fa.any():
-            pts = ax.scatter(xy[fa, 0], xy[fa, 1], s=12, c=FA_COLOUR, edgecolors="#222222",
-                             linewidths=0.4, zorder=3, label="focal adhesion")
+            pts = ax.scatter(
+                xy[fa, 0],
+                xy[fa, 1],
+                s=12,
+                c=FA_COLOUR,
+                edgecolors="#222222",
+                linewidths=0.4,
+                zorder=3,
+                label="focal adhesion",
+            )
             pts.set_gid("cellase:fa")
-            fa_handle = Line2D([], [], ls="", marker="o", markersize=4, markerfacecolor=FA_COLOUR,
-                               markeredgecolor="#222222", markeredgewidth=0.4,
-                               label="focal adhesion")
+            fa_handle = Line2D(
+                [],
+                [],
+                ls="",
+                marker="o",
+                markersize=4,
+                markerfacecolor=FA_COLOUR,
+                markeredgecolor="#222222",
+                markeredgewidth=0.4,
+                label="focal adhesion",
+            )
 
     ax.autoscale_view()
     ax.set_aspect("equal", adjustable="datalim")
@@ -265,8 +281,14 @@ def plot_network(
     entries = [handles[c] for c in FIBRE_CLASSES if c in handles]  # legend in class order
     entries += [h for h in (fa_handle, ref_handle) if h is not None]
     if legend and entries:
-        ax.legend(handles=entries, loc="upper left", bbox_to_anchor=(1.02, 1.0),
-                  fontsize="small", frameon=False, borderaxespad=0.0)
+        ax.legend(
+            handles=entries,
+            loc="upper left",
+            bbox_to_anchor=(1.02, 1.0),
+            fontsize="small",
+            frameon=False,
+            borderaxespad=0.0,
+        )
     return ax
 
 

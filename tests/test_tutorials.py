@@ -3,6 +3,7 @@
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 TUTORIALS = Path(__file__).resolve().parents[1] / "tutorials"
@@ -32,3 +33,37 @@ def test_01_single_cell(tmp_path):
     assert out["figure"].stat().st_size > 50_000
     for name in ("01_cell.h5", "01_relaxed_10.h5", "01_cell.data"):
         assert (tmp_path / name).is_file()
+
+
+@pytest.mark.filterwarnings("ignore:DCDReader currently makes independent timesteps")
+def test_02_monolayer(tmp_path):
+    pytest.importorskip("MDAnalysis")
+    out = load("02_monolayer").main(seed=0, out_dir=tmp_path, n_cells=2, interval=2)
+    c = out["counts"]
+    # regression numbers of the seed-0 two-cell monolayer (generator + default input)
+    assert (c["n_nodes"], c["n_fa"], c["n_bonds"], c["n_cells"]) == (3066, 457, 4978, 2)
+    assert out["n_junctions"] == c["bonds"]["junction"] == 55
+    assert out["n_mda_bonds"] == 4977  # MDAnalysis merges the one doubled perinuclear pair
+    assert out["converged"] and out["residual"] < 1e-3
+    assert out["net_fa_force"] < 1e-3
+    assert out["mean_fa_force"] == pytest.approx(2.1920, abs=1e-3)
+    # the trajectory: step 0, every 2nd step, and the final state once
+    n = out["n_iter"]
+    assert out["steps"] == sorted(set(range(0, n, 2)) | {n})
+    assert out["n_frames"] == len(out["steps"]) == len(out["junction_strain"])
+    # junctions start at their generated length and stretch as the cells contract
+    j = out["junction_strain"]
+    assert np.all(np.abs(j[0]) < 1e-5)
+    assert j[-1, 1] == pytest.approx(0.01949, abs=1e-4)  # median; Newton and LBFGS agree
+    assert (j[-1, 0], j[-1, 2]) == pytest.approx((0.00435, 0.03440), abs=1e-4)  # quartiles
+    assert np.mean(out["final_junction_strain"] > 0) > 0.9
+    s = out["stretch"]
+    assert np.allclose(s["ventral_sf"], 1 / 0.81, rtol=1e-6)  # FA to FA: held at r0 = r_a / a
+    assert s["cortex"][0, 1] == pytest.approx(1 / 0.95, rel=1e-6)
+    assert s["cortex"][-1, 1] == pytest.approx(1.0456, abs=1e-3)
+    for p in (*out["figures"], *out["trajectory"]):
+        assert p.is_file() and p.stat().st_size > 0
+    assert out["figures"][0].stat().st_size > 100_000
+    assert out["trajectory"][1].stat().st_size == 92 + 252 + 12 + out["n_frames"] * 3 * (
+        4 * 3066 + 8
+    )
