@@ -397,9 +397,13 @@ def load_params(
     >>> load_params(base="monolayer")["monolayer.n_cells"]
     203
     """
-    if isinstance(params, Parameters):
-        return params.replace(overrides)
     defaults = _shipped(base)
+    if isinstance(params, Parameters):
+        # complete a set made for another base (e.g. huvec keys given to a monolayer)
+        extra = {k: v for k, v in defaults._flat.items() if k not in params._flat}
+        if extra:
+            params = Parameters({**extra, **params._flat}, params.source)
+        return params.replace(overrides)
     if params is None:
         out = defaults
     elif isinstance(params, Mapping):

@@ -332,3 +332,15 @@ def test_relax_writes_a_trajectory_mdanalysis_reads(small, tmp_path):
     junction_type = [t for t, c in io.bond_type_names().items() if c == "junction"]
     n_junction = sum(str(bond.type) in junction_type for bond in u.bonds)
     assert n_junction == int(_class(b, "junction").sum())
+
+
+def test_monolayer_parameters_complete_a_single_cell_set():
+    single = load_params({"fibres.cortex.K_t": 30.0})
+    full = load_params(single, base="monolayer")
+    assert full["fibres.cortex.K_t"] == 30.0
+    assert full["monolayer.n_cells"] == 203
+    assert full.fibre("junction") == load_params(base="monolayer").fibre("junction")
+    with pytest.raises(ParameterError, match="no parameters"):
+        single.fibre("junction")
+    with pytest.raises(ParameterError, match="no shipped input named 'nope'"):
+        load_params(base="nope")
