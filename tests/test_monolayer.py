@@ -173,6 +173,16 @@ def test_same_seed_same_monolayer():
     assert len(a) != len(c) or not np.array_equal(a.positions, c.positions)
 
 
+def test_parallel_build_gives_the_same_monolayer():
+    one = monolayer(n_cells=3, area=3 * 4926.0, seed=4, workers=1)
+    two = monolayer(n_cells=3, area=3 * 4926.0, seed=4, workers=2)
+    assert np.array_equal(one.positions, two.positions)
+    assert np.array_equal(one.arrays["fa"], two.arrays["fa"])
+    assert len(get_bonds(one)) == len(get_bonds(two))
+    with pytest.raises(ParameterError, match="workers"):
+        monolayer(n_cells=3, area=3 * 4926.0, workers=0)
+
+
 def test_junction_law_from_monolayer_input(layer, bonds):
     law = load_params(base="monolayer").fibre("junction")
     j = _class(bonds, "junction")

@@ -46,6 +46,8 @@ on the domain boundary (held by ``relax(..., fixed_edge=True)``).
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -280,6 +282,30 @@ def _junctions(
     return (np.concatenate(bi) if bi else empty), (np.concatenate(bj) if bj else empty)
 
 
+#: Monolayers with fewer cells are built in one process (a pool costs more).
+PARALLEL_MIN_CELLS = 32
+
+
+def _workers(workers: int | None, n_cells: int) -> int:
+    if workers is None:
+        workers = min(os.cpu_count() or 1, 8) if n_cells >= PARALLEL_MIN_CELLS else 1
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ParameterError(f"workers = {workers!r} must be an integer >= 1 (or None)")
+    return workers
+
+
+def _build_cell(job) -> CellNetwork | str:
+    """One cell's network in its shrunk polygon, or the GeometryError's message."""
+    _, poly, seq, delta, params = job
+    try:
+        shrunk = validate_convex_polygon(shrink_polygon(poly, delta))
+        rng = np.random.default_rng(seq)
+        nucleus = place_nucleus(shrunk, params, rng)
+        return cell_network(shrunk, params, rng, nucleus=nucleus)
+    except GeometryError as exc:
+        return str(exc)
+
+
 def _check_inputs(n_cells: int, area: float, delta: float, params) -> None:
     """Reject inputs that cannot give a monolayer, before any work."""
     if params["nucleus.centre"] != "random":
@@ -317,6 +343,7 @@ def monolayer(
     seed: int | np.random.SeedSequence | None = None,
     *,
     lloyd_iterations: int | None = None,
+    workers: int | None = None,
 ) -> Atoms:
     """Random network model of an endothelial monolayer (SPEC §2).
 
@@ -340,6 +367,10 @@ def monolayer(
         monolayer.
     lloyd_iterations : int, optional
         Lloyd steps on the seeds (default ``monolayer.lloyd_iterations`` = 5).
+    workers : int, optional
+        Processes building the cell networks (default: one per CPU, up to 8,
+        from :data:`PARALLEL_MIN_CELLS` cells on; 1 below). Each cell draws
+        from its own random stream, so the result does not depend on it.
 
     Returns
     -------
@@ -397,19 +428,24 @@ def monolayer(
         n_cells, side, np.random.default_rng(tess_seq), params["monolayer.lloyd_iterations"]
     )
 
-    nets: list[CellNetwork] = []
-    for c, (poly, seq) in enumerate(zip(tess.polygons, cell_seqs, strict=True)):
-        try:
-            shrunk = validate_convex_polygon(shrink_polygon(poly, delta))
-            rng = np.random.default_rng(seq)
-            nucleus = place_nucleus(shrunk, params, rng)
-            nets.append(cell_network(shrunk, params, rng, nucleus=nucleus))
-        except GeometryError as exc:
+    jobs = [
+        (c, poly, seq, delta, params)
+        for c, (poly, seq) in enumerate(zip(tess.polygons, cell_seqs, strict=True))
+    ]
+    workers = _workers(workers, n_cells)
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            results = list(pool.map(_build_cell, jobs, chunksize=max(1, n_cells // (4 * workers))))
+    else:
+        results = [_build_cell(job) for job in jobs]
+    for c, res in enumerate(results):
+        if isinstance(res, str):  # the first failing cell, in cell order
             raise GeometryError(
-                f"cell {c} of the monolayer (polygon area {polygon_area(poly):.4g} µm², "
-                f"mean {area / n_cells:.4g} µm²): {exc}. More lloyd_iterations make the "
+                f"cell {c} of the monolayer (polygon area {polygon_area(tess.polygons[c]):.4g} "
+                f"µm², mean {area / n_cells:.4g} µm²): {res}. More lloyd_iterations make the "
                 "cells more even"
-            ) from None
+            )
+    nets: list[CellNetwork] = results
 
     sizes = np.array([len(net.positions) for net in nets], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
