@@ -275,6 +275,7 @@ class Newton(Optimizer):
         self._free = np.flatnonzero(~fixed.ravel())
         self._adjacency = None
         self._block_cache = None
+        self._skip_exact = False
         self.localize = self._localizable(atoms, fixed, localize)
 
     def _localizable(self, atoms: Atoms, fixed: NDArray, localize: bool | str) -> bool:
@@ -345,13 +346,21 @@ class Newton(Optimizer):
         return sp.csc_matrix((data, indices, indptr), shape=(len(free), len(free)))
 
     def _newton_direction(self, f: NDArray) -> NDArray:
-        """Solve H p = f with the exact Hessian where it is positive definite, else modified."""
+        """Solve H p = f with the exact Hessian where it is positive definite, else modified.
+
+        After a step whose exact Hessian was indefinite the next step goes
+        straight to the modified one (the exact factorisation would most
+        likely be wasted), and the one after tries the exact one again.
+        """
         solve = None
-        if self.modified:
+        if self.modified and not self._skip_exact:
             # exact Hessian first: it converges quadratically near the minimum, where it is PD;
             # the modified one (PSD everywhere) would converge only linearly on soft modes
             solve = _factorize(self._shifted_hessian(False), self.solver, require_pd=True)
             self.n_factorizations += 1
+            self._skip_exact = solve is None
+        elif self._skip_exact:
+            self._skip_exact = False
         if solve is None:
             solve = _factorize(self._shifted_hessian(self.modified), self.solver, False)
             self.n_factorizations += 1
