@@ -29,7 +29,15 @@ __all__ = [
 ]
 
 #: Engines accepted by :func:`relax` ("auto" resolves to :data:`DEFAULT_ENGINE`).
-ENGINES: tuple[str, ...] = ("auto", "newton", "fire", "lbfgs", "lammps", "lammps-fire")
+ENGINES: tuple[str, ...] = (
+    "auto",
+    "newton",
+    "fire",
+    "lbfgs",
+    "lammps",
+    "lammps-fire",
+    "lammps-mpi",
+)
 
 #: The fastest engine measured, for single cells and monolayers alike
 #: (``benchmarks/README.md``): Newton with local refinement.
@@ -178,6 +186,7 @@ def relax(
     steps: int | None = None,
     *,
     fixed_edge: bool = False,
+    ranks: int = 2,
     trajectory: str | PathLike | None = None,
     trajectory_interval: int = 10,
     convention: str | None = None,
@@ -194,7 +203,7 @@ def relax(
         Equibiaxial substrate area strain ε_A: 0.0 or 0.1 in SPEC §4 (any
         value > -1). FAs are displaced by ``(√(1 + ε_A) − 1) X`` about the
         origin of the cell's frame (see :func:`prepare`).
-    engine : {"auto", "newton", "fire", "lbfgs", "lammps", "lammps-fire"}
+    engine : {"auto", "newton", "fire", "lbfgs", "lammps", "lammps-fire", "lammps-mpi"}
         ``"auto"`` (default): the fastest engine measured,
         :data:`DEFAULT_ENGINE`, for cells and monolayers.
         ``"newton"``: :class:`cellase.optimize.Newton` (exact, fast; with
@@ -205,6 +214,10 @@ def relax(
         :class:`~cellase.calculators.LammpsCalculator`.
         ``"fire"``, ``"lbfgs"``: ASE's optimisers on the same calculator
         (:func:`ase_optimizer`: FIRE, LBFGSLineSearch).
+        ``"lammps-mpi"``: LAMMPS CG under ``mpiexec -n ranks``
+        (:func:`cellase.calculators.lammps_mpi.minimize_mpi`), the path for
+        monolayers beyond one machine; the result is evaluated with the NumPy
+        calculator.
     fmax : float
         Tolerance on the 2-norm of the forces on all free nodes [nN]
         (stricter than ASE's largest-atom-force criterion; LAMMPS' ``ftol``).
@@ -214,6 +227,8 @@ def relax(
     fixed_edge : bool
         Monolayers: also hold the nodes on the domain boundary (see
         :func:`prepare`).
+    ranks : int
+        MPI ranks of ``engine="lammps-mpi"`` (default 2).
     trajectory : str or path, optional
         Write the relaxation as ``<stem>.data`` (LAMMPS data: topology, bond
         types by fibre class) + ``<stem>.dcd`` (frames), which MDAnalysis
@@ -248,7 +263,7 @@ def relax(
         raise ParameterError(f"fmax = {fmax!r} must be a positive force [nN]")
     engine = DEFAULT_ENGINE if engine == "auto" else engine
     work = prepare(atoms, area_strain, fixed_edge=fixed_edge)
-    if engine.startswith("lammps"):
+    if engine in ("lammps", "lammps-fire"):
         from .calculators import LammpsCalculator
 
         work.calc = LammpsCalculator(activated=True, convention=convention)
@@ -261,9 +276,16 @@ def relax(
 
         writer = TrajectoryWriter(trajectory, work, interval=trajectory_interval)
     t0 = time.perf_counter()
-    if engine.startswith("lammps"):
-        if writer is not None:
-            writer.write(step=0)
+    if engine.startswith("lammps") and writer is not None:
+        writer.write(step=0)
+    if engine == "lammps-mpi":
+        from .calculators.lammps_mpi import minimize_mpi
+
+        cap = 10**6 if steps is None else steps
+        stats = minimize_mpi(work, ranks=ranks, fmax=fmax, steps=cap, convention=convention)
+        work.set_positions(stats.atoms.positions, apply_constraint=False)
+        n_iter = stats.n_iter
+    elif engine.startswith("lammps"):
         cap = 10**6 if steps is None else steps
         stats = work.calc.minimize(
             work, fmax=fmax, style="fire" if engine == "lammps-fire" else "cg", steps=cap

@@ -84,6 +84,15 @@ def test_relax_engine_lammps(cell):
     assert np.linalg.norm(f.sum(axis=0)) < 1e-3
 
 
+def test_relax_engine_lammps_mpi_on_two_ranks(cell):
+    res = cellase.relax(cell, area_strain=0.1, engine="lammps-mpi", ranks=2, fmax=1e-3)
+    assert res.engine == "lammps-mpi"
+    assert res.converged and res.residual < 1e-3  # evaluated by the NumPy calculator
+    ref = cellase.relax(cell, area_strain=0.1, fmax=1e-9)
+    assert np.abs(res.fa_forces - ref.fa_forces).max() < 0.05
+    assert isinstance(res.atoms.calc, NetworkCalculator)
+
+
 @pytest.mark.parametrize(
     "optimizer, fmax, atol",
     [(FIRE, 1e-6, 1e-4), (LBFGS, 1e-8, 1e-6), (BFGSLineSearch, 1e-8, 1e-6)],
