@@ -14,7 +14,7 @@ Examples
 
 from __future__ import annotations
 
-from . import build, io, law, materials, topology
+from . import build, io, law, materials, substrate, topology
 from .relaxation import RelaxResult, relax
 from .topology import summary
 
@@ -28,6 +28,7 @@ __all__ = [
     "law",
     "materials",
     "relax",
+    "substrate",
     "summary",
     "topology",
 ]
