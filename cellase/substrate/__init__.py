@@ -8,7 +8,8 @@ state. :class:`SubstrateCalculator` turns either into an ASE calculator for
 coupled cell–substrate systems.
 
 Models: :class:`HalfSpace` (Boussinesq–Cerruti), :class:`Layer` (finite
-thickness on a rigid base). Units: µm, nN, kPa, nN·µm.
+thickness on a rigid base), :class:`FEBlock` (finite elements; small strain
+so far). Units: µm, nN, kPa, nN·µm.
 
 Examples
 --------
@@ -35,9 +36,11 @@ from .base import (
     orientation_angles,
 )
 from .calculator import SubstrateCalculator
+from .fem import FEBlock
 
 __all__ = [
     "BoundSubstrate",
+    "FEBlock",
     "GreenSubstrate",
     "HalfSpace",
     "Layer",
