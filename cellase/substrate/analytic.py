@@ -122,6 +122,7 @@ from .base import (
     LinearBoundSubstrate,
     SubstrateModel,
     as_points,
+    check_patch_size,
     check_poisson,
     check_positive,
 )
@@ -471,19 +472,7 @@ class _GreenModel(SubstrateModel):
         e0, nu0 = default_material()
         self.E = e0 if E is None else check_positive(E, "E", "kPa")
         self.nu = nu0 if nu is None else check_poisson(nu)
-        try:
-            major, minor = (float(v) for v in patch_size)
-        except (TypeError, ValueError):
-            raise ParameterError(
-                f"patch_size = {patch_size!r} must be two lengths (major, minor) in µm"
-            ) from None
-        major = check_positive(major, "patch_size[0] (major axis)", "µm")
-        minor = check_positive(minor, "patch_size[1] (minor axis)", "µm")
-        if minor > major:
-            raise ParameterError(
-                f"patch_size = {patch_size!r}: the first entry is the major axis and must "
-                "be >= the minor axis"
-            )
+        major, minor = check_patch_size(patch_size)
         self.patch_size = (major, minor)
 
     @property

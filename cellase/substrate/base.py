@@ -88,6 +88,24 @@ def check_positive(value, name: str, unit: str) -> float:
     return x
 
 
+def check_patch_size(patch_size) -> tuple[float, float]:
+    """An FA patch's (major, minor) axis lengths [µm], validated (major >= minor > 0)."""
+    try:
+        major, minor = (float(v) for v in patch_size)
+    except (TypeError, ValueError):
+        raise ParameterError(
+            f"patch_size = {patch_size!r} must be two lengths (major, minor) in µm"
+        ) from None
+    major = check_positive(major, "patch_size[0] (major axis)", "µm")
+    minor = check_positive(minor, "patch_size[1] (minor axis)", "µm")
+    if minor > major:
+        raise ParameterError(
+            f"patch_size = {patch_size!r}: the first entry is the major axis and must "
+            "be >= the minor axis"
+        )
+    return major, minor
+
+
 def check_poisson(nu) -> float:
     """Poisson's ratio as a float in (−1, 0.5] (0.5: incompressible), else ParameterError."""
     try:

@@ -77,7 +77,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import GeometryError, ParameterError
 from .analytic import C10, D1
-from .base import BoundSubstrate, SubstrateModel, as_points, check_positive
+from .base import BoundSubstrate, SubstrateModel, as_points, check_patch_size, check_positive
 
 __all__ = ["FEBlock", "FEBlockSubstrate", "graded_coordinates"]
 
@@ -391,16 +391,7 @@ class FEBlock(SubstrateModel):
             mu = e / (2.0 * (1.0 + v))
             kappa = e / (3.0 * (1.0 - 2.0 * v))
         self.mu, self.kappa = mu, kappa
-        try:
-            major, minor = (float(v) for v in patch_size)
-        except (TypeError, ValueError):
-            raise ParameterError(
-                f"patch_size = {patch_size!r} must be two lengths (major, minor) in µm"
-            ) from None
-        major = check_positive(major, "patch_size[0] (major axis)", "µm")
-        minor = check_positive(minor, "patch_size[1] (minor axis)", "µm")
-        if minor > major:
-            raise ParameterError(f"patch_size = {patch_size!r}: major axis first (major >= minor)")
+        major, minor = check_patch_size(patch_size)
         self.patch_size = (major, minor)
         self.center = None if center is None else as_points(center, "center", n=None)
         if self.center is not None and self.center.shape != (2,):
