@@ -25,7 +25,9 @@ def test_01_single_cell(tmp_path):
     r0, r10 = out["results"][0.0], out["results"][0.1]
     for r in (r0, r10):
         assert r["residual"] < 1e-9
-        assert r["net_force"] < 1e-9
+        # bond forces cancel in pairs: the FA forces balance the free-node residual,
+        # whose sum is at most sqrt(n_free) times its 2-norm
+        assert r["net_force"] <= np.sqrt(c["n_nodes"] - c["n_fa"]) * r["residual"]
         assert abs(r["net_torque"]) < 1e-7
         assert r["contractile_moment"] < 0  # the cell pulls its FAs inwards
     assert r0["mean_fa_force"] == pytest.approx(2.019, abs=1e-3)
