@@ -24,8 +24,13 @@ def random_network(seed=0, n=40, conv="force-strain"):
     atoms = Atoms(positions=np.c_[pts, np.zeros(n)])
     m = len(e)
     topology.set_bonds(
-        atoms, e[:, 0], e[:, 1], "cortex",
-        activation=rng.uniform(0.8, 1.2, m), k_t=rng.uniform(1, 30, m), k_c=rng.uniform(0.1, 3, m),
+        atoms,
+        e[:, 0],
+        e[:, 1],
+        "cortex",
+        activation=rng.uniform(0.8, 1.2, m),
+        k_t=rng.uniform(1, 30, m),
+        k_c=rng.uniform(0.1, 3, m),
     )
     atoms.info["cellase_convention"] = conv
     atoms.calc = NetworkCalculator()
@@ -96,8 +101,9 @@ def chain(n_bonds, length, r0, activation, k_t, k_c, conv="force-strain"):
     x = np.linspace(0.0, length, n_bonds + 1)
     atoms = Atoms(positions=np.c_[x, np.zeros((n_bonds + 1, 2))])
     idx = np.arange(n_bonds)
-    topology.set_bonds(atoms, idx, idx + 1, "ventral_sf", r0=r0, activation=activation,
-                       k_t=k_t, k_c=k_c)
+    topology.set_bonds(
+        atoms, idx, idx + 1, "ventral_sf", r0=r0, activation=activation, k_t=k_t, k_c=k_c
+    )
     atoms.info["cellase_convention"] = conv
     atoms.set_constraint(FixAtoms(indices=[0, n_bonds]))
     atoms.calc = NetworkCalculator()
@@ -131,8 +137,16 @@ def test_symmetric_star():
     rim = np.c_[radius * np.cos(ang), radius * np.sin(ang), np.zeros(k)]
     pos = np.vstack([[1.5, -0.7, 0.0], rim])
     atoms = Atoms(positions=pos)
-    topology.set_bonds(atoms, np.zeros(k, int), np.arange(1, k + 1), "cortex", r0=np.full(k, 10.0),
-                       activation=0.95, k_t=29.1, k_c=2.91)
+    topology.set_bonds(
+        atoms,
+        np.zeros(k, int),
+        np.arange(1, k + 1),
+        "cortex",
+        r0=np.full(k, 10.0),
+        activation=0.95,
+        k_t=29.1,
+        k_c=2.91,
+    )
     atoms.set_constraint(FixAtoms(indices=np.arange(1, k + 1)))
     atoms.calc = NetworkCalculator()
     assert Newton(atoms, norm="l2").run(fmax=1e-12, steps=50)

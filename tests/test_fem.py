@@ -28,8 +28,9 @@ def single():
 
 def test_kernel_matches_scikit_fem():
     """Einsum Q1-SRI assembly = scikit-fem (2×2×2 deviatoric + 1-point volumetric)."""
-    m = MeshHex.init_tensor(np.array([0, 0.5, 1.3, 3]), np.array([0, 1.0, 1.7]),
-                            np.array([-2, -0.4, 0]))
+    m = MeshHex.init_tensor(
+        np.array([0, 0.5, 1.3, 3]), np.array([0, 1.0, 1.7]), np.array([-2, -0.4, 0])
+    )
     e = ElementVectorH1(ElementHex1())
 
     @BilinearForm
@@ -93,8 +94,11 @@ def test_forces_are_the_patch_reactions(single):
     assert np.allclose(field[:2, inside].T, u[0])  # rigid patch
     assert np.allclose(r[inside, :2].sum(axis=0), -f[0], rtol=1e-8)
     # free nodes are in equilibrium (the z of the patch nodes too: z is free)
-    fixed = (np.abs(np.abs(p[0]) - 100) < 1e-9) | (np.abs(np.abs(p[1]) - 100) < 1e-9) | (
-        np.abs(p[2] + 50) < 1e-9)
+    fixed = (
+        (np.abs(np.abs(p[0]) - 100) < 1e-9)
+        | (np.abs(np.abs(p[1]) - 100) < 1e-9)
+        | (np.abs(p[2] + 50) < 1e-9)
+    )
     free = ~fixed & ~inside
     assert np.abs(r[free]).max() < 1e-8 * np.abs(f).max()
     assert np.abs(r[inside, 2]).max() < 1e-8 * np.abs(f).max()

@@ -468,7 +468,10 @@ def test_lammps_data_per_bond_and_fa_type(tmp_path):
     by_string = {str(k): v for k, v in types.bond_types.items()}
     assert io.bond_type_names("per-bond", atoms) == by_string
     assert io.atom_type_names(fa_type=True) == {
-        "1": "cortex", "2": "membrane", "3": "nuclear_membrane", "4": "fa"
+        "1": "cortex",
+        "2": "membrane",
+        "3": "nuclear_membrane",
+        "4": "fa",
     }
     _, sec = _sections(p)
     assert sec["Masses"] == [["1", "1.0"], ["2", "2.0"], ["3", "3.0"], ["4", "0.1"]]
@@ -530,7 +533,9 @@ def test_lammps_reads_data_file(tmp_path):
     io.write_lammps_data(p, atoms, fa_type=True)
     res = subprocess.run(
         [sys.executable, "-c", _LAMMPS_SCRIPT.format(path=p)],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert res.returncode == 0, res.stderr[-2000:]
     natoms, nbonds, typ, mol = json.loads(res.stdout.strip().splitlines()[-1])

@@ -25,8 +25,10 @@ def test_force_is_minus_energy_gradient(conv, stretch):
     h = 1e-6
     grad = np.array(
         [
-            (_bond_energy(d + h * e, r_a, k_t, k_c, conv)
-             - _bond_energy(d - h * e, r_a, k_t, k_c, conv))
+            (
+                _bond_energy(d + h * e, r_a, k_t, k_c, conv)
+                - _bond_energy(d - h * e, r_a, k_t, k_c, conv)
+            )
             / (2 * h)
             for e in np.eye(2)
         ]
@@ -46,8 +48,11 @@ def test_stiffness_is_force_jacobian(conv, stretch):
     h = 1e-6
     jac = np.column_stack(
         [
-            -(law.forces((d + h * e)[None], [r_a], [k_t], [k_c], conv)[0]
-              - law.forces((d - h * e)[None], [r_a], [k_t], [k_c], conv)[0]) / (2 * h)
+            -(
+                law.forces((d + h * e)[None], [r_a], [k_t], [k_c], conv)[0]
+                - law.forces((d - h * e)[None], [r_a], [k_t], [k_c], conv)[0]
+            )
+            / (2 * h)
             for e in np.eye(2)
         ]
     )

@@ -18,8 +18,13 @@ from cellase.plot import CLASS_COLOURS, plot_network, save_figure  # noqa: E402
 from cellase.topology import get_bonds, set_bonds  # noqa: E402
 
 # bonds per class of the synthetic network; nuclear_actin and junction absent
-COUNTS = {"cortex": 30, "ventral_sf": 5, "perinuclear_sf": 3, "membrane": 12,
-          "nuclear_membrane": 8}
+COUNTS = {
+    "cortex": 30,
+    "ventral_sf": 5,
+    "perinuclear_sf": 3,
+    "membrane": 12,
+    "nuclear_membrane": 8,
+}
 
 
 @pytest.fixture(autouse=True)
@@ -63,8 +68,14 @@ def test_segments_per_class_colours_and_positions():
     assert len(fa) == 1
     assert np.array_equal(fa[0].get_offsets(), atoms.positions[[1, 4, 9, 16], :2])
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
-    assert legend == ["cortex", "ventral sf", "perinuclear sf", "membrane", "nuclear membrane",
-                      "focal adhesion"]
+    assert legend == [
+        "cortex",
+        "ventral sf",
+        "perinuclear sf",
+        "membrane",
+        "nuclear membrane",
+        "focal adhesion",
+    ]
     assert ax.get_xlabel() == "x [µm]" and ax.get_ylabel() == "y [µm]"
     assert ax.get_aspect() == 1.0
     x0, x1 = ax.get_xlim()

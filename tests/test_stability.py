@@ -68,7 +68,7 @@ def test_near_collinear_and_floppy_region():
         assert Newton(atoms, norm="l2").run(fmax=1e-10, steps=100)
     assert np.all(np.isfinite(atoms.positions))
     t = atoms.calc.get_bond_tensions(atoms)
-    assert np.all(np.abs(t[len(core_bonds):]) < 1e-9)  # the tail stays slack
+    assert np.all(np.abs(t[len(core_bonds) :]) < 1e-9)  # the tail stays slack
     # the free core node sits where its three bonds balance: T = K ε with ε < 0 impossible
     assert np.all(t[3:6] > 0)
 

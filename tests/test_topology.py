@@ -13,9 +13,15 @@ def ring(n=8):
     ang = 2 * np.pi * np.arange(n) / n
     atoms = Atoms(positions=np.c_[np.cos(ang), np.sin(ang), np.zeros(n)])
     i = np.arange(n)
-    topology.set_bonds(atoms, i, (i + 1) % n, ["cortex", "membrane"] * (n // 2),
-                       activation=np.linspace(0.9, 1.0, n), k_t=np.arange(1.0, n + 1),
-                       k_c=0.1 * np.arange(1.0, n + 1))
+    topology.set_bonds(
+        atoms,
+        i,
+        (i + 1) % n,
+        ["cortex", "membrane"] * (n // 2),
+        activation=np.linspace(0.9, 1.0, n),
+        k_t=np.arange(1.0, n + 1),
+        k_c=0.1 * np.arange(1.0, n + 1),
+    )
     return atoms
 
 
@@ -86,8 +92,15 @@ def test_update_bonds_after_deletion_keeps_dangling_rows():
 
 def test_summary_counts_fibres_not_bonds():
     atoms = Atoms(positions=[[0, 0, 0], [1, 0, 0], [2, 0, 0], [1, 1, 0]])
-    topology.set_bonds(atoms, [0, 1, 1], [1, 2, 3], ["perinuclear_sf", "perinuclear_sf", "cortex"],
-                       fibre_id=[5, 5, 6], k_t=1.0, k_c=0.1)
+    topology.set_bonds(
+        atoms,
+        [0, 1, 1],
+        [1, 2, 3],
+        ["perinuclear_sf", "perinuclear_sf", "cortex"],
+        fibre_id=[5, 5, 6],
+        k_t=1.0,
+        k_c=0.1,
+    )
     atoms.arrays["fa"][[0, 2]] = True
     s = topology.summary(atoms)
     assert s["fibres"]["perinuclear_sf"] == 1 and s["bonds"]["perinuclear_sf"] == 2
@@ -111,8 +124,16 @@ def test_summary_counts_fibres_not_bonds():
 )
 def test_set_bonds_rejects_bad_input(kwargs, match):
     atoms = Atoms(positions=[[0, 0, 0], [1, 0, 0]])
-    args = {"i": [0], "j": [1], "fibre_class": "cortex", "r0": [1.0], "activation": [1.0],
-            "k_t": [1.0], "k_c": [0.1], **kwargs}
+    args = {
+        "i": [0],
+        "j": [1],
+        "fibre_class": "cortex",
+        "r0": [1.0],
+        "activation": [1.0],
+        "k_t": [1.0],
+        "k_c": [0.1],
+        **kwargs,
+    }
     with pytest.raises((TopologyError, ValueError), match=match):
         topology.set_bonds(atoms, **args)
 

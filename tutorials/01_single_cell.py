@@ -68,8 +68,13 @@ def main(seed: int = 1, out_dir: str | Path = "tutorial_output", fmax: float = 1
 
     fig, axes = plt.subplots(1, 2, figsize=(13, 6), constrained_layout=True)
     for ax, eps in zip(axes, (0.0, 0.1), strict=True):
-        plot_network(results[eps]["atoms"], ax=ax, reference=True, legend=eps == 0.1,
-                     title=f"relaxed at {eps:.0%} area strain (dashed: reference outline)")
+        plot_network(
+            results[eps]["atoms"],
+            ax=ax,
+            reference=True,
+            legend=eps == 0.1,
+            title=f"relaxed at {eps:.0%} area strain (dashed: reference outline)",
+        )
     figure = save_figure(fig, out / "01_single_cell.png")
     plt.close(fig)
     print(f"figure: {figure}")
