@@ -95,6 +95,32 @@ def run_record(res, strain: float, label: str, steps: int) -> dict[str, Any]:
     }
 
 
+def load_cached(folder: str | None, key: str) -> dict[str, Any] | None:
+    """A finished run saved by :func:`save_cached`, or None."""
+    if not folder or not os.path.isfile(os.path.join(folder, key + ".npz")):
+        return None
+    with np.load(os.path.join(folder, key + ".npz"), allow_pickle=False) as z:
+        return {
+            "rec": json.loads(str(z["rec"])),
+            "positions": z["positions"].copy(),
+            "fa_forces": z["fa_forces"].copy(),
+        }
+
+
+def save_cached(folder: str | None, key: str, got: dict[str, Any]) -> None:
+    if not folder:
+        return
+    os.makedirs(folder, exist_ok=True)
+    tmp = os.path.join(folder, f".{key}.tmp.npz")
+    np.savez(
+        tmp,
+        rec=np.array(json.dumps(got["rec"], default=float)),
+        positions=got["positions"],
+        fa_forces=got["fa_forces"],
+    )
+    os.replace(tmp, os.path.join(folder, key + ".npz"))
+
+
 def in_process_setup(work) -> dict[str, Any]:
     """The in-process LammpsCalculator's set-up at this size (first energy call)."""
     w = work.copy()
@@ -148,6 +174,9 @@ def main(argv=None) -> int:
     ap.add_argument("--in-process", action="store_true", help="also LammpsCalculator.minimize")
     ap.add_argument("--quick", action="store_true", help="4 small cells, smoke run")
     ap.add_argument("--out", default=None, help="raw numbers as JSON")
+    ap.add_argument(
+        "--cache", default=None, help="directory keeping each finished run (re-used on a rerun)"
+    )
     args = ap.parse_args(argv)
     if args.quick:
         args.cells, args.area = args.cells or 4, args.area or 4 * 4926.0
@@ -201,24 +230,35 @@ def main(argv=None) -> int:
         f"+{setup['rss_gain_mb']:.0f} MB resident.\n"
     )
 
-    results: dict[tuple[float, int], Any] = {}
+    results: dict[tuple[float, Any], dict[str, Any]] = {}
     rows = []
     for eps in strains:
         for r in ranks:
-            log(f"eps_A = {eps:g}, {r} rank(s) ...")
-            res = minimize_mpi(
-                works[eps],
-                ranks=r,
-                fmax=args.fmax,
-                steps=args.steps,
-                max_time=args.max_time,
-                timeout=args.max_time + 1800,
-            )
-            results[(eps, r)] = res
-            rec = run_record(res, eps, f"minimize_mpi ranks={r}", args.steps)
-            raw["runs"].append(rec)
-            rows.append(rec)
-            log(f"  {res}")
+            key = f"c{n_cells}-n{len(ml)}-s{args.seed}-e{eps:g}-r{r}-f{args.fmax:g}-"
+            key += f"it{args.steps}-t{args.max_time:g}"
+            got = load_cached(args.cache, key)
+            if got is None:
+                log(f"eps_A = {eps:g}, {r} rank(s) ...")
+                res = minimize_mpi(
+                    works[eps],
+                    ranks=r,
+                    fmax=args.fmax,
+                    steps=args.steps,
+                    max_time=args.max_time,
+                    timeout=args.max_time + 1800,
+                )
+                log(f"  {res}")
+                got = {
+                    "rec": run_record(res, eps, f"minimize_mpi ranks={r}", args.steps),
+                    "positions": res.atoms.positions,
+                    "fa_forces": res.fa_forces,
+                }
+                save_cached(args.cache, key, got)
+            else:
+                log(f"eps_A = {eps:g}, {r} rank(s): from the cache ({key})")
+            results[(eps, r)] = got
+            raw["runs"].append(got["rec"])
+            rows.append(got["rec"])
         if args.in_process:
             log(f"eps_A = {eps:g}, in-process ...")
             rec = in_process_minimize(works[eps], args.fmax, args.steps)
@@ -273,23 +313,23 @@ def main(argv=None) -> int:
                 b = results.get((eps, r))
                 if a is None or b is None:
                     continue
-                d = np.abs(a.atoms.positions - b.atoms.positions).max()
-                de = b.energy - a.energy
-                df = np.abs(a.fa_forces - b.fa_forces).max()
-                both = "yes" if a.converged and b.converged else "no"
+                d = np.abs(a["positions"] - b["positions"]).max()
+                de = b["rec"]["energy"] - a["rec"]["energy"]
+                df = np.abs(a["fa_forces"] - b["fa_forces"]).max()
+                both = "yes" if a["rec"]["converged"] and b["rec"]["converged"] else "no"
                 raw.setdefault("agreement", []).append(
                     {"strain": eps, "ranks": [ranks[0], r], "max_dx": d, "de": de, "dfa": df}
                 )
                 print(
                     f"| {eps:g} | {ranks[0]} vs {r} | {d:.3g} | {de:.3g} | "
-                    f"{de / abs(a.energy):.2g} | {df:.3g} | {both} |"
+                    f"{de / abs(a['rec']['energy']):.2g} | {df:.3g} | {both} |"
                 )
             ip = results.get((eps, "in-process"))
             if a is not None and ip is not None:
-                d = np.abs(a.atoms.positions - ip["positions"]).max()
+                d = np.abs(a["positions"] - ip["positions"]).max()
                 print(
                     f"| {eps:g} | {ranks[0]} vs in-process | {d:.3g} | "
-                    f"{ip['energy'] - a.energy:.3g} | — | — | — |"
+                    f"{ip['energy'] - a['rec']['energy']:.3g} | — | — | — |"
                 )
 
     if args.cutoff_steps > 0 and max(ranks) > 1:
@@ -298,7 +338,7 @@ def main(argv=None) -> int:
             cuts = [float(c) for c in args.cutoffs.split(",")]
         else:
             cuts = [float(np.ceil(lengths.max() + 1.0)), cut, 2 * cut]
-        eps = strains[-1]
+        eps = max(strains)
         print(
             f"\n### Ghost cut-off cost: {r} ranks, ε_A = {eps:g}, {args.cutoff_steps} CG "
             "iterations from the prepared state\n"

@@ -37,21 +37,28 @@ With several ranks, a bond is computed by the rank that owns its first atom,
 which needs the second atom as a local or ghost atom; ghosts are the atoms
 within ``comm_modify cutoff`` of the rank's sub-domain, refreshed at every
 re-neighbouring (the minimisers check every step). So the cut-off must exceed
-the longest bond *at every re-neighbouring* — ventral SFs are single bonds of
-up to ~104 µm in the 203-cell monolayer (perinuclear SFs up to ~84 µm). A
-missing partner is never silent: LAMMPS stops with "Bond atoms ... missing",
-raised here as :class:`LammpsError`. The rule chosen (:func:`default_ghost_cutoff`)::
+how far any bond reaches across a sub-domain boundary *at every
+re-neighbouring* — bounded by the longest bond: ventral SFs are single
+FA-to-FA bonds of up to 104 µm in the 203-cell monolayer at ε_A = 0.1
+(perinuclear SFs up to 84 µm, everything else < 23 µm). A missing partner is
+never silent: LAMMPS stops with "Bond atoms ... missing", raised here as
+:class:`LammpsError`. The rule chosen (:func:`default_ghost_cutoff`)::
 
     cutoff = 1.5 * max(longest bond now, longest r_a) + 0.3 µm (the neighbour skin)
 
-the margin lets any bond stretch by 50 % during the minimisation, and it is
-LAMMPS' own bond-length estimate (which warns below ``1.5 max r_a + skin``).
-Its price is the ghost layer: for the 203-cell monolayer (1050 µm square) on
-2 ranks (two 525 µm slabs) ~156 µm of ghosts along the cut, i.e. ~30 % more
-atoms per rank to communicate each step, and it grows as the sub-domains
-shrink towards the cut-off: use sub-domains several times larger than it
-(with ~1000 µm of monolayer per rank-grid side, 2×2 or 3×3 ranks). Pass
-*ghost_cutoff* to override (measured costs: ``benchmarks/monolayer_lammps.py``).
+It is the bound, with room for any bond to stretch by 50 % during the
+minimisation, and it is LAMMPS' own bond-length estimate (LAMMPS warns below
+``1.5 max r_a + skin``). A shorter cut-off gives bit-identical results as
+long as it works (ghosts do not change the arithmetic): on 2 ranks the
+203-cell monolayer ran with 90 µm, because no long SF happened to cross the
+cut at full length — but that is luck, not a rule. The price is the ghost
+layer: at 156 µm on 2 ranks (two 525 µm slabs of the 1050 µm square), ~45k
+ghosts per rank, 30 % of its 151k atoms (26k at 90 µm). For a square interior
+sub-domain of side d the ghosts are ``(1 + 2c/d)² − 1`` of its atoms (c the
+cut-off): 150 % at d = 525 µm, 27 % at d = 2.5 mm. So MPI pays off for
+monolayers much larger than the 1 mm² reference (or for memory), with
+sub-domains of a few mm; *ghost_cutoff* overrides the rule (measured costs:
+``benchmarks/monolayer_lammps.py``).
 
 Beyond one machine
 ------------------
