@@ -15,15 +15,18 @@ Examples
 from __future__ import annotations
 
 from . import build, io, law, materials, substrate, topology
+from .coupling import CoupledResult, couple
 from .relaxation import RelaxResult, relax
 from .topology import summary
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "CoupledResult",
     "RelaxResult",
     "__version__",
     "build",
+    "couple",
     "io",
     "law",
     "materials",

@@ -29,7 +29,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .topology import Bonds, set_bonds
 
-__all__ = ["Newton", "fixed_dof_mask", "subnetwork"]
+__all__ = ["Newton", "calc_hessian", "fixed_dof_mask", "subnetwork"]
 
 
 def fixed_dof_mask(atoms: Atoms) -> NDArray:
@@ -50,6 +50,37 @@ def fixed_dof_mask(atoms: Atoms) -> NDArray:
                 f"Newton supports FixAtoms and FixCartesian constraints, not {type(c).__name__}"
             )
     return fixed[:, :2]
+
+
+def calc_hessian(calc, atoms: Atoms | None, modified: bool = False) -> sp.csr_matrix | None:
+    """The sparse in-plane Hessian of a calculator, or of an ASE ``SumCalculator`` of them.
+
+    A calculator with ``get_hessian(atoms, modified=...)`` answers itself;
+    for ASE's ``LinearCombinationCalculator`` family (``SumCalculator``,
+    ``MixedCalculator``) the members' Hessians are combined with the same
+    weights, e.g. ``SumCalculator([NetworkCalculator(), SubstrateCalculator(m)])``.
+    With ``atoms=None`` only checks that one is available (returns None).
+
+    Raises
+    ------
+    TypeError
+        A calculator (or a member) without ``get_hessian``.
+    """
+    if hasattr(calc, "get_hessian"):
+        return None if atoms is None else calc.get_hessian(atoms, modified=modified)
+    mixer = getattr(calc, "mixer", None)
+    members = getattr(mixer, "calcs", None)
+    if members:
+        weights = mixer.weights
+        hs = [calc_hessian(c, atoms, modified) for c in members]
+        if atoms is None:
+            return None
+        return sum(w * h for w, h in zip(weights, hs, strict=True)).tocsr()
+    raise TypeError(
+        "Newton needs a calculator with get_hessian(atoms, modified=...), e.g. "
+        "cellase.calculators.NetworkCalculator (or an ASE SumCalculator of such), "
+        f"got {type(calc).__name__}"
+    )
 
 
 def _factorize(h: sp.csc_matrix, solver: str, require_pd: bool):
@@ -271,11 +302,7 @@ class Newton(Optimizer):
         self.local_rings = local_rings
         self.local_eta = float(local_eta)
         super().__init__(atoms, logfile=logfile, trajectory=trajectory, **kwargs)
-        if not hasattr(atoms.calc, "get_hessian"):
-            raise TypeError(
-                "Newton needs a calculator with get_hessian(atoms, modified=...), e.g. "
-                f"cellase.calculators.NetworkCalculator; got {type(atoms.calc).__name__}"
-            )
+        calc_hessian(atoms.calc, None)  # TypeError now if no Hessian is available
         fixed = fixed_dof_mask(atoms)
         self._free = np.flatnonzero(~fixed.ravel())
         self._adjacency = None
@@ -325,7 +352,7 @@ class Newton(Optimizer):
         not by sparse slicing on every step.
         """
         free = self._free
-        h = self.atoms.calc.get_hessian(self.atoms, modified=modified)
+        h = calc_hessian(self.atoms.calc, self.atoms, modified=modified)
         cache = self._block_cache
         if cache is None or cache[0] is not h.indices or cache[1] is not h.indptr:
             marker = sp.csr_matrix(

@@ -21,6 +21,20 @@ SMALL = {
     "nucleus_clearance": 4.0,
 }
 
+#: a tiny cell (≈ 160 nodes, 9 FAs) for the neo-Hookean FE coupling
+TINY = {
+    "membrane.polygon": [[0, 0], [22, 0], [24, 14], [9, 21], [-3, 12]],
+    "n_fa_range": [8, 10],
+    "n_ventral_range": [2, 3],
+    "ventral_min_length": 8.0,
+    "n_perinuclear_range": [1, 2],
+    "perinuclear_min_length": 8.0,
+    "semi_major_range": [2.5, 3.0],
+    "semi_minor_range": [1.5, 2.0],
+    "nucleus_clearance": 2.0,
+    "nucleus.n_nuclear_actin": 10,
+}
+
 
 def delaunay_network(seed=7, n=80, size=20.0, activation=0.9, hold_every=None):
     """A triangulated (rigid) random network: its minimum is unique.

@@ -12,13 +12,14 @@ from skfem.helpers import ddot, sym_grad, trace
 
 from cellase.errors import GeometryError, ParameterError
 from cellase.substrate import FEBlock, Layer, fem
+from cellase.substrate.neohookean import NeoHookeanBoxes
 
 MU, KAPPA = 2.332, 2.0 / 1.2008e-3
 #: Rigid 2 × 1 µm bonded patch on the half-space at E = 7 kPa (FACTS.md) [nN/µm]
 RIGID_ALONG, RIGID_ACROSS = 8.6, 9.6
 #: A small, fast block for unit tests (single FA stiffness within 0.5 % of the
 #: 1000 × 100 µm block at the same h; growth 2 vs 1.5 changes it by 0.4 %)
-SMALL = dict(size=200.0, thickness=50.0, h=0.5, growth=2.0)
+SMALL = dict(size=200.0, thickness=50.0, h=0.5, growth=2.0, mesh="tensor")
 
 
 @pytest.fixture(scope="module")
@@ -85,9 +86,9 @@ def test_forces_are_the_patch_reactions(single):
     assert np.isclose(single.energy(u), 0.5 * u.ravel() @ single.stiffness() @ u.ravel())
     field = single.displacement_field(u)  # (3, n_nodes)
     m = single.model
-    kfull = fem._assemble(single.mesh.p, single.mesh.t, m.mu, m.kappa)
+    kfull = fem._assemble(single.p, single.t, m.mu, m.kappa)
     r = (kfull @ field.T.ravel()).reshape(-1, 3)
-    p = single.mesh.p
+    p = single.p
     rel = p[:2].T - single.positions[0]
     inside = (p[2] == 0) & ((rel[:, 0] / 1.0) ** 2 + (rel[:, 1] / 0.5) ** 2 <= 1 + 1e-9)
     assert inside.sum() == 7
@@ -120,7 +121,7 @@ def test_surface_displacement(single):
 
 def test_superlu_matches_cholmod():
     pytest.importorskip("sksparse.cholmod")
-    kw = dict(size=60.0, thickness=20.0, h=0.5, growth=2.0)
+    kw = dict(size=60.0, thickness=20.0, h=0.5, growth=2.0, mesh="tensor")
     a = FEBlock(solver="superlu", **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
     b = FEBlock(solver="cholmod", **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
     assert np.allclose(a, b, rtol=1e-9)
@@ -148,14 +149,150 @@ def test_far_fas_decouple_and_match_layer():
 
 def test_errors():
     with pytest.raises(ParameterError, match="refine the surface mesh"):
-        FEBlock(size=100.0, thickness=20.0, h=1.0).bind([[0.0, 0.0]], [0.0])
-    with pytest.raises(NotImplementedError, match="pre-stretch"):
-        FEBlock().bind([[0.0, 0.0]], [0.0], area_strain=0.1)
-    with pytest.raises(NotImplementedError, match="neo-hookean"):
-        FEBlock(material="neo-hookean")
+        FEBlock(size=100.0, thickness=20.0, h=1.0, mesh="tensor").bind([[0.0, 0.0]], [0.0])
     with pytest.raises(GeometryError, match="not inside the block"):
         FEBlock(size=100.0, center=(0.0, 0.0)).bind([[49.0, 0.0]], [0.0])
     with pytest.raises(ParameterError, match="growth"):
         FEBlock(growth=0.5)
     with pytest.raises(ParameterError, match="nu"):
         FEBlock(nu=0.5)
+    with pytest.raises(ParameterError, match="material"):
+        FEBlock(material="mooney")
+    with pytest.raises(ParameterError, match="linear material only"):
+        FEBlock(material="neo-hookean", E=10.0)
+    with pytest.raises(ParameterError, match="mesh"):
+        FEBlock(mesh="tets")
+
+
+# -- the octree mesh ---------------------------------------------------------------------
+
+OCT = dict(size=200.0, thickness=50.0, h=0.5, growth_distance=2.0)
+
+
+def test_octree_block_reactions_balance():
+    """Hanging nodes: free independent DOFs in equilibrium, patch reactions = −forces."""
+    sub = FEBlock(**OCT).bind([[0.0, 0.0], [3.0, 1.0]], orientations=[0.0, 0.7])
+    assert sub.info.mesh == "octree" and len(sub._octree.hanging) > 0
+    u = np.array([[0.1, -0.05], [-0.02, 0.08]])
+    f = sub.forces(u)
+    field = sub.displacement_field(u)
+    kfull = fem._assemble(sub.p, sub.t, sub.model.mu, sub.model.kappa)
+    r_red = sub._prol.T @ (kfull @ field.T.ravel())  # residual on the reduced unknowns
+    assert np.abs(r_red[: sub._n_i]).max() < 1e-8 * np.abs(f).max()
+    assert np.allclose(r_red[sub._n_i :].reshape(-1, 2), -f, rtol=1e-8)
+    # the patches move rigidly; hanging nodes follow their masters (continuous field)
+    for k in range(2):
+        assert np.allclose(field[:2, sub._owner == k].T, u[k])
+    k = sub.stiffness()
+    assert np.allclose(k, k.T) and np.all(np.linalg.eigvalsh(k) > 0)
+
+
+def test_octree_convergence_in_grading():
+    """More elements away from the patch (growth_distance) changes K by < 1 % from 2 to 3."""
+    k2 = FEBlock(**OCT).bind([[0.0, 0.0]], [0.0]).stiffness().diagonal()
+    k3 = FEBlock(**{**OCT, "growth_distance": 3.0}).bind([[0.0, 0.0]], [0.0]).stiffness()
+    assert np.all(np.abs(k3.diagonal() / k2 - 1) < 0.01)
+    assert np.all(k3.diagonal() < k2)  # a finer mesh is softer
+
+
+# -- neo-Hookean -------------------------------------------------------------------------
+
+#: a tiny octree block: the neo-Hookean tests factorise it ~40 times
+TINY = dict(size=60.0, thickness=20.0, h=0.5, growth_distance=1.0)
+
+
+def test_neohookean_element_derivatives():
+    """Gradient and Hessian = finite differences of the energy; at u = 0 the B-bar element."""
+    m = MeshHex.init_tensor(
+        np.array([0, 0.5, 1.3, 3.0]), np.array([0, 1.0, 1.7]), np.array([-2, -0.4, 0.0])
+    )
+    nh = NeoHookeanBoxes(m.p, m.t, MU / 2, 2 / KAPPA, chunk=5)
+    d = 0.05 * np.random.default_rng(0).standard_normal(3 * m.p.shape[1])
+    eye, eps = np.eye(len(d)), 1e-6
+    g_fd = [(nh.energy(d + eps * e) - nh.energy(d - eps * e)) / (2 * eps) for e in eye]
+    assert np.allclose(nh.gradient(d), g_fd, rtol=0, atol=1e-8 * np.abs(g_fd).max())
+    h_fd = np.array(
+        [(nh.gradient(d + eps * e) - nh.gradient(d - eps * e)) / (2 * eps) for e in eye]
+    )
+    h = nh.hessian(d).toarray()
+    assert np.abs(h - h_fd).max() < 1e-8 * np.abs(h).max()
+    assert np.abs(h - h.T).max() < 1e-12 * np.abs(h).max()
+    lin = fem._assemble(m.p, m.t, MU, KAPPA).toarray()
+    assert np.abs(nh.hessian(0 * d).toarray() - lin).max() < 1e-12 * np.abs(lin).max()
+    inverted = np.zeros_like(d)
+    inverted[2::3] = -3.0 * (m.p[2] + 2.0)  # squash every element through itself
+    assert nh.energy(inverted) == np.inf
+
+
+@pytest.fixture(scope="module")
+def tiny_pair():
+    lin = FEBlock(**TINY).bind([[0.0, 0.0]], [0.3])
+    nh = FEBlock(material="neo-hookean", **TINY).bind([[0.0, 0.0]], [0.3])
+    return lin, nh
+
+
+def test_neohookean_small_strain_limit(tiny_pair):
+    lin, nh = tiny_pair
+    assert np.allclose(nh.stiffness(), lin.stiffness(), rtol=1e-9)
+    u = np.array([[0.01, 0.004]])
+    assert np.allclose(nh.forces(u), lin.forces(u), rtol=2e-3)
+    assert nh.energy(u) == pytest.approx(lin.energy(u), rel=2e-3)
+
+
+def test_neohookean_consistent_tangent(tiny_pair):
+    """At 0.4 µm: forces = −dE/du, stiffness = −df/du (FD), and the response is nonlinear."""
+    lin, nh = tiny_pair
+    u, eps = np.array([[0.4, 0.12]]), 1e-4
+    f, k = nh.forces(u), nh.stiffness(u)
+    assert nh.newton.residual < nh.model.newton_tol
+    for c in range(2):
+        du = np.zeros((1, 2))
+        du[0, c] = eps
+        de = (nh.energy(u + du) - nh.energy(u - du)) / (2 * eps)
+        assert -de == pytest.approx(f[0, c], rel=1e-6)
+        df = (nh.forces(u + du) - nh.forces(u - du)).ravel() / (2 * eps)
+        assert np.allclose(-df, k[:, c], rtol=1e-5, atol=1e-6 * np.abs(k).max())
+    assert np.abs(f - lin.forces(u)).max() > 0.01 * np.abs(f).max()  # finite strain shows
+    loads = -f
+    assert np.allclose(nh.fa_displacements(loads), u, atol=1e-9)
+
+
+def test_neohookean_prestretch():
+    """10 %: the homogeneous state is exact (ε_A = 0.10 at the surface); K about it differs."""
+    nh = FEBlock(material="neo-hookean", **TINY).bind([[0.0, 0.0]], [0.3], area_strain=0.1)
+    assert nh.newton.iterations <= 1 and nh.newton.residual < nh.model.newton_tol
+    lam_z = nh.thickness_stretch
+    assert 1.1 * lam_z == pytest.approx(1.0, abs=5e-4)  # nearly incompressible
+    loads = np.array([[1.0, -0.5]])
+    pts = np.array([[20.0, 20.0], [20.5, 20.0], [20.0, 20.5]])
+    w = nh.surface_displacement(pts, loads, include_prestretch=True)
+    f = np.eye(2) + np.stack([(w[1] - w[0]) / 0.5, (w[2] - w[0]) / 0.5], axis=1)
+    assert np.linalg.det(f) - 1 == pytest.approx(0.10, abs=2e-3)  # far from the FA
+    w0 = nh.surface_displacement(pts, np.zeros((1, 2)), include_prestretch=True)
+    f0 = np.eye(2) + np.stack([(w0[1] - w0[0]) / 0.5, (w0[2] - w0[0]) / 0.5], axis=1)
+    assert np.linalg.det(f0) - 1 == pytest.approx(0.10, abs=1e-12)
+    k_pre, k0 = (
+        nh.stiffness(),
+        FEBlock(material="neo-hookean", **TINY).bind([[0.0, 0.0]], [0.3]).stiffness(),
+    )
+    assert not np.allclose(k_pre, k0, rtol=1e-3)
+    lin = FEBlock(**TINY).bind([[0.0, 0.0]], [0.3], area_strain=0.1)
+    assert np.allclose(lin.stiffness(), k0, rtol=1e-9)  # linear: superposition
+
+
+def test_small_strain_block_matches_layer():
+    """The linear FE block (full SPEC size) against the Layer of the same thickness.
+
+    Three FAs 10 and 25 µm apart, h = 0.5, growth_distance 2: every
+    compliance entry within 5 % (measured: self +3.7/+3.3 %, cross −3.2 %
+    along, −2.3 % at 25 µm; growth_distance 3: +4.3 %, −2.5 %, −1.3 %). The
+    patch models differ (rigid nodes vs uniform traction on the ellipse),
+    which sets the self terms' offset; see benchmarks/README.md.
+    """
+    pos = [[0.0, 0.0], [10.0, 0.0], [0.0, 25.0]]
+    g = FEBlock(h=0.5, growth_distance=2.0).bind(pos, [0.0] * 3).compliance()
+    gl = Layer().bind(pos, [0.0] * 3).compliance()
+    big = np.abs(gl) > 1e-3 * np.abs(gl).max()  # the entries that are not ~0 by symmetry
+    assert big.sum() >= 20
+    assert np.all(np.abs(g[big] / gl[big] - 1) < 0.05)
+    assert np.abs(g[~big]).max() < 1e-3 * np.abs(gl).max()  # mesh asymmetry: 5e-5

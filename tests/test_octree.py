@@ -393,7 +393,7 @@ def test_surface_interpolation_errors(small):
         (dict(angles=[0.0]), ParameterError, r"angles has shape \(1,\); expected \(2,\)"),
         (dict(angles=[0.0, np.inf]), ParameterError, r"angles\[1\] = inf is not finite"),
         (dict(semi_axes=(0.5, 1.0)), ParameterError, r"major semi-axis"),
-        (dict(semi_axes=(1.0, 0.0)), ParameterError, r"semi_axes\[1\] = 0.0"),
+        (dict(semi_axes=(1.0, 0.0)), ParameterError, r"semi_axes\[1\] \(minor semi-axis\) = 0.0"),
         (dict(semi_axes=1.0), ParameterError, r"semi_axes = 1.0 must be two lengths"),
         (dict(growth_distance=0), ParameterError, r"growth_distance = 0 must be"),
         (dict(depth_weight=-1), ParameterError, r"depth_weight = -1 must be a finite number >= 0"),

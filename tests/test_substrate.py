@@ -539,13 +539,6 @@ def test_calculator_binds_a_model_to_the_fa_reference(cell):
         SubstrateCalculator("halfspace")
 
 
-class _Coupled(SumCalculator):
-    """Network + substrate with the summed sparse Hessian, for cellase.optimize.Newton."""
-
-    def get_hessian(self, atoms=None, modified=False):
-        return sum(c.get_hessian(atoms, modified=modified) for c in self.mixer.calcs)
-
-
 @pytest.fixture(scope="module")
 def small_cell():
     from networks import SMALL
@@ -559,7 +552,7 @@ def test_coupled_cell_and_substrate(small_cell, E):
     atoms.set_constraint()  # the FAs are free: the substrate holds them
     sub = HalfSpace(E=E).bind(atoms.arrays["reference"][atoms.arrays["fa"], :2])
     net = NetworkCalculator(activated=True)
-    atoms.calc = _Coupled([net, SubstrateCalculator(sub)])
+    atoms.calc = SumCalculator([net, SubstrateCalculator(sub)])  # Newton sums the Hessians
     assert Newton(atoms, logfile=None, norm="l2").run(fmax=1e-7, steps=200)
     fa_idx = np.flatnonzero(atoms.arrays["fa"])
     u = atoms.positions[fa_idx, :2] - sub.reference_positions

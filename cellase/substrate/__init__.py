@@ -8,8 +8,10 @@ state. :class:`SubstrateCalculator` turns either into an ASE calculator for
 coupled cell–substrate systems.
 
 Models: :class:`HalfSpace` (Boussinesq–Cerruti), :class:`Layer` (finite
-thickness on a rigid base), :class:`FEBlock` (finite elements; small strain
-so far). Units: µm, nN, kPa, nN·µm.
+thickness on a rigid base, the default for TFM: within a few % of the FE
+block at a fraction of a second — ``benchmarks/README.md``), :class:`FEBlock`
+(finite elements on an octree mesh, rigid elliptic FA patches, linear or the
+SPEC neo-Hookean solid with its 10 % pre-stretch). Units: µm, nN, kPa, nN·µm.
 
 Examples
 --------

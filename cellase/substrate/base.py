@@ -88,20 +88,26 @@ def check_positive(value, name: str, unit: str) -> float:
     return x
 
 
-def check_patch_size(patch_size) -> tuple[float, float]:
-    """An FA patch's (major, minor) axis lengths [µm], validated (major >= minor > 0)."""
+def check_patch_size(
+    patch_size, name: str = "patch_size", axes: str = "axis"
+) -> tuple[float, float]:
+    """An ellipse's (major, minor) lengths [µm], validated (major >= minor > 0).
+
+    ``axes``: "axis" for full axis lengths (an FA patch's 2 × 1 µm), "semi-axis"
+    for semi-axes; only the messages differ.
+    """
     try:
         major, minor = (float(v) for v in patch_size)
     except (TypeError, ValueError):
         raise ParameterError(
-            f"patch_size = {patch_size!r} must be two lengths (major, minor) in µm"
+            f"{name} = {patch_size!r} must be two lengths (major, minor {axes}) in µm"
         ) from None
-    major = check_positive(major, "patch_size[0] (major axis)", "µm")
-    minor = check_positive(minor, "patch_size[1] (minor axis)", "µm")
+    major = check_positive(major, f"{name}[0] (major {axes})", "µm")
+    minor = check_positive(minor, f"{name}[1] (minor {axes})", "µm")
     if minor > major:
         raise ParameterError(
-            f"patch_size = {patch_size!r}: the first entry is the major axis and must "
-            "be >= the minor axis"
+            f"{name} = {patch_size!r}: the first entry is the major {axes} and must "
+            f"be >= the minor {axes}"
         )
     return major, minor
 
@@ -315,7 +321,11 @@ class BoundSubstrate(ABC):
         Major-axis angle of each FA patch [rad].
     prestretch : Prestretch
         The pre-stretch state the FA response is taken about.
+    linear : bool
+        True when ``forces`` is linear in u (then ``stiffness`` is constant).
     """
+
+    linear: bool = False
 
     def __init__(
         self,
@@ -439,6 +449,8 @@ class LinearBoundSubstrate(BoundSubstrate):
     :meth:`surface_displacement`; the stiffness is ``G⁻¹`` (Cholesky), both
     computed once and cached. ``f_S = −K u``.
     """
+
+    linear = True
 
     def __init__(self, model, positions, orientations=None, area_strain=0.0):
         super().__init__(model, positions, orientations, area_strain)

@@ -18,7 +18,7 @@ from ase.calculators.calculator import Calculator, all_changes
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ParameterError, TopologyError
-from .base import BoundSubstrate, LinearBoundSubstrate, Prestretch, SubstrateModel
+from .base import BoundSubstrate, Prestretch, SubstrateModel
 
 __all__ = ["SubstrateCalculator"]
 
@@ -201,7 +201,7 @@ class SubstrateCalculator(Calculator):
             raise ParameterError("get_hessian needs Atoms (none calculated yet)")
         idx = self.fa_indices(atoms)
         sub = self.bound(atoms)
-        linear = isinstance(sub, LinearBoundSubstrate)
+        linear = sub.linear
         key = (id(sub), len(atoms), idx.tobytes())
         if linear and self._hessian is not None and self._hessian[0] == key:
             return self._hessian[1]  # K is constant: the same matrix every call

@@ -1,32 +1,39 @@
 r"""The finite-element substrate block (SPEC §5): :class:`FEBlock`.
 
-**Status.** Small-strain linear elasticity of the block with rigid elliptic
-FA patches, condensed to the dense FA stiffness. The nearly incompressible
-neo-Hookean material, the Newton solve and the 10 % equibiaxial pre-stretch
-(SPEC §5, issue 5 item 4) are not implemented yet: ``area_strain != 0`` and
-``material="neo-hookean"`` raise :class:`NotImplementedError`.
+The SPEC elastomer block, 1000 × 1000 × 100 µm, lateral faces and bottom
+held, each FA a rigid elliptic 2 × 1 µm patch on the top surface. Two
+materials: the nearly incompressible neo-Hookean solid of SPEC §5 (C₁₀ =
+1.166 kPa, D₁ = 1.2008 MPa⁻¹), solved by Newton, and its small-strain limit
+(linear, one factorisation). Both give the FA forces for FA displacements,
+the condensed FA stiffness (the tangent about the current state), the
+surface displacement field and the 10 % equibiaxial pre-stretch.
 
 Geometry and mesh
 -----------------
-The block is ``size × size × thickness`` (1000 × 1000 × 100 µm), top surface
-``z = 0``, bottom ``z = −thickness``, centred laterally at ``center`` (default:
-the centre of the FA bounding box). Lateral faces and the bottom are fixed.
-The mesh is a hexahedral tensor mesh (``skfem.MeshHex.init_tensor``): along x
-and y the *fine set* is the union of the FAs' patch extents (the bounding box
-of each rotated ellipse) plus ``margin``, meshed uniformly with spacing ≤ h;
-the element size then grows geometrically with ratio ``growth`` away from it
-(symmetrically in gaps between two fine intervals, capped at ``h_max``). In z
-the first element below the surface has size h and the sizes grow by
-``growth`` towards the bottom. FAs far apart in x *and* y thus get separate
-fine clusters, but a tensor mesh carries every fine x line through the whole
-y range: the DOF count grows like (fine extent / h)² for a spread-out FA set.
+Top surface ``z = 0``, bottom ``z = −thickness``, centred laterally at
+``center`` (default: the centre of the FA bounding box). Two meshes of
+axis-parallel trilinear boxes (Hex1):
+
+* ``mesh="octree"`` (default, :mod:`cellase.substrate.octree`): root boxes
+  of ~thickness size, split in 8 while an element is larger than
+  ``max(h, d / growth_distance)``, d its distance to the nearest patch, then
+  2:1-balanced; hanging nodes (mid-edge, mid-face) are constrained to their
+  coarse neighbours by a sparse prolongation. The finest edge is
+  ``root / 2^k ≤ h`` (0.39 µm for h = 0.5 on the 100 µm roots). The real FA
+  set of a cell (264 FAs) costs 119k DOFs at h = 0.5, g = 1 and ~0.3 M at
+  h = 0.25 (``benchmarks/substrates.py``).
+* ``mesh="tensor"``: a graded tensor-product mesh (uniform ≤ h on the union
+  of the patch extents plus ``margin``, growing by ``growth`` away from
+  them and from the surface). Every fine x-line runs through the whole
+  y-range, so a whole cell's FA set costs ~1 M DOFs: kept for a few FAs
+  and as an independent mesh in the tests.
 
 Element: Q1 with selective reduced integration (≡ B-bar)
 -------------------------------------------------------
 Trilinear hexahedra (Hex1). The bilinear form is split as
 ``2μ dev ε(u) : dev ε(v) + κ div u div v``; the deviatoric part is
 integrated exactly (2 × 2 × 2 Gauss), the volumetric part with the element
-centre point. On the axis-parallel boxes of a tensor mesh this is exactly
+centre point. On axis-parallel boxes (both meshes) this is exactly
 the B-bar method with a constant dilatation per element (the mean of
 ``∂N/∂x`` over a box is its centre value), i.e. the Q1/P0 mixed element with
 the pressure condensed out. Full integration locks at ν = 0.4993
@@ -49,16 +56,47 @@ Each FA is an ellipse with semi-axes ``patch_size / 2`` (1 × 0.5 µm), major
 axis along its orientation, on the top surface. The surface nodes inside it
 (elliptic distance ≤ 1; a node inside several patches goes to the one of
 smallest elliptic distance) move rigidly with the FA's in-plane
-displacement: their x and y DOFs are *replaced* by the FA's two DOFs (a
-sparse 0/1 prolongation ``P`` from the reduced DOFs ``[free non-patch DOFs
-and patch z DOFs; 2 per FA]`` to the full DOFs; ``K_red = Pᵀ K P``). The
-patch nodes' z DOFs stay free: the patch is traction-free normally, like the
-tangential loads of the analytic models (for ν → ½ the tangential and normal
-responses decouple, so z free or fixed differs by O(1 − 2ν)). No in-plane
-rotation of the patch (translation only). The FA force is the reaction, the
-condensed residual at the FA DOFs, and the condensed FA stiffness is the
-Schur complement ``S = K_ff − K_fi K_ii⁻¹ K_if`` (``K_ii`` factorised once,
-2n right-hand sides). ``f_S = −S u``.
+displacement — the kinematic coupling of the reference model: their x and y
+DOFs are *replaced* by the FA's two DOFs (a sparse 0/1 prolongation ``P``
+from the reduced DOFs ``[free DOFs; 2 per FA]`` to the full DOFs, composed
+with the hanging-node prolongation). The patch nodes' z DOFs stay free: the
+patch is traction-free normally, like the tangential loads of the analytic
+models (for ν → ½ the tangential and normal responses decouple). No in-plane
+rotation of the patch. The FA force is the reaction, the condensed residual
+at the FA DOFs, and the condensed FA stiffness is the Schur complement
+``S = K_ff − K_fi K_ii⁻¹ K_if`` (``K_ii`` factorised, 2n right-hand sides).
+
+*Convergence.* A rigid punch has a ~1/√r traction singularity at its rim,
+and the node set inside the ellipse spans less than the ellipse (its hull
+grows towards it as h → 0), so the patch stiffness converges slowly and
+from below in h (one FA, along/across: 7.63/8.56 nN/µm at a finest edge of
+0.39 µm, 8.13/9.35 at 0.20, 8.50/9.61 at 0.098; with the node set dilated
+by half an element instead, 9.71, 9.62, 9.01 along — the two rules bracket
+the limit, ≈ 8.7–8.9 along), while the grading converges fast (< 0.5 %
+from g = 3 to 4). Measured tables: ``benchmarks/README.md``.
+
+Neo-Hookean and the pre-stretch
+-------------------------------
+``material="neo-hookean"`` uses the mean-dilatation element of
+:mod:`cellase.substrate.neohookean`: a potential Π(u), exact symmetric
+Hessian, the B-bar element above as its linearisation at u = 0 (tested). The
+unknowns are the displacement from the *pre-stretched* state. For ε_A ≠ 0
+the block is stretched equibiaxially about the origin of the cell's frame,
+``u = ((λ − 1) x, (λ − 1) y, (λ_z − 1)(z + thickness))`` with λ = √(1 + ε_A)
+and λ_z from the traction-free top (:func:`~cellase.substrate.neohookean.
+homogeneous_stretch`; ≈ 1/λ², J − 1 = 2.5e-4 at 10 %): this field is
+prescribed on the lateral faces and the bottom (the bottom slides with the
+stretch, as on a stretched membrane; a bottom held at u = 0 would leave the
+interior of a 100 µm layer unstretched) and it is the exact equilibrium of the
+cell-free block, which the Newton solve confirms at bind (ε_A = 0.1000 at
+the surface far from the cell, tested). FA patches take the pre-stretch with
+the block and then move rigidly by u; u is measured from ``λ X``, as in
+:mod:`cellase.substrate.base`. Each state (FA displacements u, or loads)
+is a Newton solve from the nearest cached state: a tangent predictor for the
+increment (the interior's linear response to the moved patches), then Newton
+with an energy line search; an increment whose tangent turns indefinite is
+halved. The linear material with ε_A ≠ 0 is the same superposition as the
+analytic models (stiffness independent of ε_A).
 
 Sparse solver: CHOLMOD (scikit-sparse) when importable, else SciPy's SuperLU
 with a symmetric (minimum-degree on Aᵀ + A) ordering.
@@ -77,9 +115,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import GeometryError, ParameterError
 from .analytic import C10, D1
-from .base import BoundSubstrate, SubstrateModel, as_points, check_patch_size, check_positive
+from .base import (
+    BoundSubstrate,
+    Prestretch,
+    SubstrateModel,
+    as_points,
+    check_patch_size,
+    check_positive,
+)
+from .neohookean import homogeneous_stretch
 
-__all__ = ["FEBlock", "FEBlockSubstrate", "graded_coordinates"]
+__all__ = ["FEBlock", "FEBlockSubstrate", "MeshInfo", "NewtonInfo", "graded_coordinates"]
 
 try:  # optional: much faster and leaner than SuperLU on the block
     from sksparse.cholmod import cholesky as _cholmod_cholesky
@@ -248,8 +294,17 @@ def _assemble(p: NDArray, t: NDArray, mu: float, kappa: float, chunk: int = 8192
 # -- the sparse SPD solver ---------------------------------------------------------------
 
 
+class _NotPositiveDefinite(ArithmeticError):
+    """A tangent that should be SPD is not (CHOLMOD refused it)."""
+
+
 class _SPDSolver:
-    """Factorisation of a sparse SPD matrix: CHOLMOD if importable, else SuperLU."""
+    """Factorisation of a sparse SPD matrix: CHOLMOD if importable, else SuperLU.
+
+    CHOLMOD detects a matrix that is not positive definite
+    (:class:`_NotPositiveDefinite`); SuperLU does not, so nonlinear callers
+    also check that a Newton step is a descent direction.
+    """
 
     def __init__(self, a: sp.spmatrix, backend: str = "auto"):
         if backend not in ("auto", "cholmod", "superlu"):
@@ -260,7 +315,12 @@ class _SPDSolver:
         a = sp.csc_matrix(a)
         if use_cholmod:
             self.backend = "cholmod"
-            self._f = _cholmod_cholesky(a)
+            try:
+                self._f = _cholmod_cholesky(a)
+            except Exception as exc:  # CholmodNotPositiveDefiniteError
+                if "positive definite" in str(exc):
+                    raise _NotPositiveDefinite(str(exc)) from None
+                raise
         else:
             self.backend = "superlu"
             self._f = spla.splu(
@@ -276,6 +336,37 @@ class _SPDSolver:
         return self._f.solve(b)
 
 
+def _shifted_solve(
+    a: sp.csc_matrix, g: NDArray, backend: str, start: float = 0.0
+) -> tuple[NDArray, float]:
+    """The Newton step ``−(A + σ D) ⁻¹ g`` and σ, with σ = 0 if A is positive definite.
+
+    Away from equilibrium the tangent of the neo-Hookean block can be
+    indefinite (compressed, sheared elements at a patch rim). Then a
+    Levenberg shift of the diagonal D = diag(A), σ = 10⁻⁴, 10⁻³, … 1, is
+    added until the factorisation (CHOLMOD) succeeds and the step descends;
+    SuperLU, which does not detect indefiniteness, is checked by the descent
+    test alone. The search starts a decade below the previous iteration's σ
+    (*start*; each failed attempt costs a factorisation). One step of
+    iterative refinement sharpens the solve (the block's tangent is
+    ill-conditioned: κ/μ ≈ 714 and a 100:1 element-size ratio).
+    """
+    diag = sp.diags(np.abs(a.diagonal()))
+    ladder = (0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)
+    first = 0 if start <= 1e-4 else ladder.index(min(ladder, key=lambda v: abs(v - start))) - 1
+    for sigma in ladder[first:]:
+        mat = a if sigma == 0.0 else (a + sigma * diag).tocsc()
+        try:
+            solver = _SPDSolver(mat, backend)
+        except _NotPositiveDefinite:
+            continue
+        x = solver.solve(g)
+        x += solver.solve(g - mat @ x)
+        if float(g @ x) > 0.0:
+            return -x, sigma
+    return np.zeros_like(g), 1.0
+
+
 # -- the model ---------------------------------------------------------------------------
 
 
@@ -283,15 +374,28 @@ class _SPDSolver:
 class MeshInfo:
     """Size and cost of a bound FE block (for convergence studies and benchmarks)."""
 
+    mesh: str  #: "tensor" or "octree"
     n_elements: int
     n_nodes: int
-    n_dofs: int  #: unknowns after the Dirichlet and patch condensation
+    n_dofs: int  #: unknowns after the Dirichlet, hanging-node and patch condensation
     patch_nodes: tuple[int, ...]  #: surface nodes in each FA's patch
-    shape: tuple[int, int, int]  #: elements along x, y, z
+    shape: tuple[int, int, int] | None  #: elements along x, y, z (tensor mesh)
+    h_min: float  #: smallest element edge [µm]
     solver: str
-    t_assemble: float  #: seconds
-    t_factor: float
-    t_schur: float
+    t_mesh: float  #: seconds: mesh and assembly pattern
+    t_factor: float  #: last factorisation
+    t_schur: float  #: last Schur complement (2n solves)
+
+
+@dataclass(frozen=True)
+class NewtonInfo:
+    """How a nonlinear equilibrium solve of the block went."""
+
+    iterations: int  #: Newton iterations, all increments
+    residual: float  #: max |∂Π/∂r| over the unknowns at the end [nN]
+    energy: float  #: Π − Π(pre-stretched) [nN·µm]
+    wall_time: float  #: seconds
+    increments: int = 1  #: load increments (> 1 when an increment had to be halved)
 
 
 class FEBlock(SubstrateModel):
@@ -302,22 +406,34 @@ class FEBlock(SubstrateModel):
     size, thickness : float
         Lateral size and thickness of the block [µm] (1000, 100).
     h : float
-        Element size on the surface near the FAs [µm] (default 0.5; a patch
-        must hold at least ``min_patch_nodes`` surface nodes).
+        Element size on the surface at the FA patches [µm] (default 0.5; a
+        patch must hold at least ``min_patch_nodes`` surface nodes).
+    mesh : {"octree", "tensor"}
+        ``"octree"`` (default): boxes refined towards the patches with
+        hanging nodes (:mod:`cellase.substrate.octree`), ~h at the patches,
+        growing linearly with the distance from them (``growth_distance``).
+        ``"tensor"``: a graded tensor-product mesh (``growth``, ``margin``,
+        ``h_max``), cheap for a few FAs, ~1 M DOFs for a whole cell's.
+    growth_distance : float
+        Octree: an element at distance d from the nearest patch has size
+        ≈ max(h, d / growth_distance) (default 2).
     growth : float
-        Ratio of neighbouring element sizes away from the FAs and the surface
-        (default 1.5).
+        Tensor mesh: ratio of neighbouring element sizes away from the FAs
+        and the surface (default 1.5).
     margin : float
-        Width of the uniformly meshed band around each FA patch's bounding
-        box [µm] (default 2).
+        Tensor mesh: width of the uniformly meshed band around each FA
+        patch's bounding box [µm] (default 2).
     h_max : float
-        Largest element size [µm] (default: unlimited).
-    material : {"linear"}
-        ``"linear"``: small-strain isotropic elasticity with μ = 2 C₁₀,
-        κ = 2 / D₁ (the SPEC material's small-strain limit, E = 6.99 kPa,
-        ν = 0.4993). ``"neo-hookean"`` is not implemented yet.
+        Tensor mesh: largest element size [µm] (default: unlimited).
+    material : {"linear", "neo-hookean"}
+        ``"neo-hookean"``: the SPEC material, C₁₀ = 1.166 kPa, D₁ = 1.2008
+        MPa⁻¹, mean-dilatation Q1 (:mod:`cellase.substrate.neohookean`),
+        solved by Newton; FA forces are nonlinear in u and the stiffness is
+        the tangent about the state. ``"linear"``: its small-strain limit
+        (μ = 2 C₁₀, κ = 2 / D₁, E = 6.99 kPa, ν = 0.4993), the same element
+        linearised at u = 0; the FA response is one Schur complement.
     E, nu : float, optional
-        Override the linear material (Young's modulus [kPa], Poisson ratio < 0.5).
+        Linear material only: override E [kPa] and ν (< 0.5).
     patch_size : (float, float)
         Full major and minor axes of the FA patches [µm] (2 × 1).
     center : (float, float), optional
@@ -327,15 +443,21 @@ class FEBlock(SubstrateModel):
         Fewest surface nodes a patch may hold (default 4).
     solver : {"auto", "cholmod", "superlu"}
         Sparse factorisation (auto: CHOLMOD when scikit-sparse is importable).
+    newton_tol : float
+        Neo-Hookean: converged when every residual force component is below
+        this [nN] (default 1e-8).
+    max_newton : int
+        Neo-Hookean: most Newton iterations per solve (default 30).
 
     Notes
     -----
-    Formulation, mesh and patch coupling: :mod:`cellase.substrate.fem`.
+    Formulation, mesh, patch coupling and pre-stretch:
+    :mod:`cellase.substrate.fem`.
 
     Examples
     --------
     >>> from cellase.substrate import FEBlock
-    >>> sub = FEBlock(size=200.0, thickness=50.0, h=0.5, growth=2.0).bind(
+    >>> sub = FEBlock(size=200.0, thickness=50.0, h=0.5, mesh="tensor", growth=2.0).bind(
     ...     [[0.0, 0.0]], orientations=[0.0])
     >>> sub.info.n_dofs, sub.info.patch_nodes
     (12063, (7,))
@@ -348,6 +470,8 @@ class FEBlock(SubstrateModel):
         size: float = 1000.0,
         thickness: float = 100.0,
         h: float = 0.5,
+        mesh: str = "octree",
+        growth_distance: float = 2.0,
         growth: float = 1.5,
         margin: float = 2.0,
         h_max: float | None = None,
@@ -358,10 +482,16 @@ class FEBlock(SubstrateModel):
         center: ArrayLike | None = None,
         min_patch_nodes: int = 4,
         solver: str = "auto",
+        newton_tol: float = 1e-8,
+        max_newton: int = 30,
     ):
         self.size = check_positive(size, "size", "µm")
         self.thickness = check_positive(thickness, "thickness", "µm")
         self.h = check_positive(h, "h", "µm")
+        if mesh not in ("octree", "tensor"):
+            raise ParameterError(f"mesh = {mesh!r}; expected 'octree' or 'tensor'")
+        self.mesh = mesh
+        self.growth_distance = check_positive(growth_distance, "growth_distance", "")
         self.growth = check_positive(growth, "growth", "")
         if self.growth < 1.0:
             raise ParameterError(f"growth = {growth!r} must be >= 1 (element size ratio)")
@@ -369,16 +499,16 @@ class FEBlock(SubstrateModel):
         if not (math.isfinite(self.margin) and self.margin >= 0.0):
             raise ParameterError(f"margin = {margin!r} must be a finite length >= 0 µm")
         self.h_max = math.inf if h_max is None else check_positive(h_max, "h_max", "µm")
-        if material == "neo-hookean":
-            raise NotImplementedError(
-                "FEBlock(material='neo-hookean') is not implemented yet: only the "
-                "small-strain linear block (material='linear') is available"
-            )
-        if material != "linear":
-            raise ParameterError(f"material = {material!r}; expected 'linear'")
+        if material not in ("linear", "neo-hookean"):
+            raise ParameterError(f"material = {material!r}; expected 'linear' or 'neo-hookean'")
         self.material = material
         mu, kappa = 2.0 * C10, 2.0 / D1
         if E is not None or nu is not None:
+            if material != "linear":
+                raise ParameterError(
+                    "E and nu override the linear material only; the neo-Hookean block uses "
+                    "the SPEC constants C10 = 1.166 kPa, D1 = 1.2008e-3 1/kPa"
+                )
             from .analytic import default_material
 
             e0, nu0 = default_material()
@@ -399,9 +529,13 @@ class FEBlock(SubstrateModel):
         self.min_patch_nodes = int(min_patch_nodes)
         if self.min_patch_nodes < 1:
             raise ParameterError(f"min_patch_nodes = {min_patch_nodes!r} must be >= 1")
-        self.solver = solver
         if solver not in ("auto", "cholmod", "superlu"):
             raise ParameterError(f"solver = {solver!r}; expected 'auto', 'cholmod' or 'superlu'")
+        self.solver = solver
+        self.newton_tol = check_positive(newton_tol, "newton_tol", "nN")
+        self.max_newton = int(max_newton)
+        if self.max_newton < 1:
+            raise ParameterError(f"max_newton = {max_newton!r} must be >= 1")
 
     @property
     def E(self) -> float:
@@ -418,27 +552,33 @@ class FEBlock(SubstrateModel):
         """Patch semi-axes (a, b) [µm]."""
         return 0.5 * self.patch_size[0], 0.5 * self.patch_size[1]
 
+    def thickness_stretch(self, area_strain: float) -> float:
+        """λ_z of the homogeneous pre-stretched block (traction-free top) at area strain ε_A."""
+        lam = Prestretch(area_strain).stretch
+        if self.material == "neo-hookean":
+            return homogeneous_stretch(lam, 0.5 * self.mu, 2.0 / self.kappa)
+        lam_e = 3.0 * self.kappa - 2.0 * self.mu  # linear: ε_zz = −2λ_L/(λ_L + 2μ) ε_xx
+        ratio = lam_e / 3.0 / (lam_e / 3.0 + 2.0 * self.mu)
+        return 1.0 - 2.0 * ratio * (lam - 1.0)
+
     def __repr__(self) -> str:
         return (
             f"FEBlock(size={self.size:g} µm, thickness={self.thickness:g} µm, h={self.h:g} µm, "
-            f"growth={self.growth:g}, material={self.material!r})"
+            f"mesh={self.mesh!r}, material={self.material!r})"
         )
 
     def bind(self, positions, orientations=None, area_strain=0.0) -> FEBlockSubstrate:
-        if float(area_strain) != 0.0:
-            raise NotImplementedError(
-                "FEBlock with a pre-stretch (area_strain != 0) is not implemented yet: it needs "
-                "the neo-Hookean Newton solve; use area_strain=0 or an analytic model"
-            )
         return FEBlockSubstrate(self, positions, orientations, area_strain)
 
 
 class FEBlockSubstrate(BoundSubstrate):
-    """An :class:`FEBlock` bound to FAs: mesh, condensed stiffness, surface field.
+    """An :class:`FEBlock` bound to FAs: mesh, FA response, surface field.
 
-    Built eagerly by ``FEBlock.bind``: mesh, assembly, factorisation of the
-    interior block and the Schur complement on the FA DOFs. :attr:`info`
-    reports sizes and times.
+    ``FEBlock.bind`` builds the mesh and, for the linear material, the
+    condensed stiffness (one factorisation and the Schur complement). The
+    neo-Hookean block solves equilibrium on demand, per FA displacement state
+    (cached: the last few states and their tangents). :attr:`info` reports
+    sizes and times, :attr:`newton` the last nonlinear solve.
     """
 
     def __init__(self, model: FEBlock, positions, orientations=None, area_strain=0.0):
@@ -452,7 +592,10 @@ class FEBlockSubstrate(BoundSubstrate):
         half = np.stack([np.hypot(a * c, b * s), np.hypot(a * s, b * c)], axis=1)  # bbox
         lo_b, hi_b = ctr - 0.5 * m.size, ctr + 0.5 * m.size
         ext_lo, ext_hi = pos - half - m.margin, pos + half + m.margin
-        bad = np.flatnonzero(np.any((ext_lo <= lo_b) | (ext_hi >= hi_b), axis=1))
+        clear = np.maximum(m.margin, 2.0 * m.h)
+        bad = np.flatnonzero(
+            np.any((pos - half - clear <= lo_b) | (pos + half + clear >= hi_b), axis=1)
+        )
         if len(bad):
             k = int(bad[0])
             raise GeometryError(
@@ -461,37 +604,51 @@ class FEBlockSubstrate(BoundSubstrate):
                 "size or move the block centre"
             )
         t0 = time.perf_counter()
-        xs = graded_coordinates(
-            lo_b[0],
-            hi_b[0],
-            list(zip(ext_lo[:, 0], ext_hi[:, 0], strict=True)),
-            m.h,
-            m.growth,
-            m.h_max,
-        )
-        ys = graded_coordinates(
-            lo_b[1],
-            hi_b[1],
-            list(zip(ext_lo[:, 1], ext_hi[:, 1], strict=True)),
-            m.h,
-            m.growth,
-            m.h_max,
-        )
-        dz = np.concatenate([[m.h], _graded_sizes(m.thickness - m.h, m.h, m.growth, m.h_max)])
-        zs = np.concatenate([[-m.thickness], -m.thickness + np.cumsum(dz[::-1])])
-        zs[-1] = 0.0
-        self._xs, self._ys, self._zs = xs, ys, zs
-        from skfem import MeshHex
+        self._lo, self._hi = lo_b, hi_b
+        shape = None
+        if m.mesh == "tensor":
+            xs = graded_coordinates(
+                lo_b[0], hi_b[0], list(zip(ext_lo[:, 0], ext_hi[:, 0], strict=True)),
+                m.h, m.growth, m.h_max,
+            )  # fmt: skip
+            ys = graded_coordinates(
+                lo_b[1], hi_b[1], list(zip(ext_lo[:, 1], ext_hi[:, 1], strict=True)),
+                m.h, m.growth, m.h_max,
+            )  # fmt: skip
+            dz = np.concatenate([[m.h], _graded_sizes(m.thickness - m.h, m.h, m.growth, m.h_max)])
+            zs = np.concatenate([[-m.thickness], -m.thickness + np.cumsum(dz[::-1])])
+            zs[-1] = 0.0
+            from skfem import MeshHex
 
-        mesh = MeshHex.init_tensor(xs, ys, zs)
-        self.mesh = mesh
-        p, t = mesh.p, mesh.t
+            tm = MeshHex.init_tensor(xs, ys, zs)
+            p, t = tm.p, tm.t
+            self._grid = (xs, ys)
+            self._node_prol = None
+            independent = np.arange(p.shape[1])
+            shape = (len(xs) - 1, len(ys) - 1, len(zs) - 1)
+        else:
+            from .octree import octree_block
+
+            om = octree_block(
+                (lo_b[0], lo_b[1], -m.thickness),
+                (hi_b[0], hi_b[1], 0.0),
+                pos,
+                (a, b),
+                self.angles,
+                m.h,
+                growth_distance=m.growth_distance,
+            )
+            p, t = om.p, om.t
+            self._octree = om
+            self._node_prol = om.prolongation
+            independent = om.independent
+        self.p, self.t = p, t
         nn = p.shape[1]
-        kfull = _assemble(p, t, m.mu, m.kappa)
-        t_asm = time.perf_counter() - t0
 
-        # node index on the (x, y) grid of the top surface, patches
-        top = np.flatnonzero(p[2] == 0.0)
+        # patches: independent top-surface nodes inside each ellipse
+        is_ind = np.zeros(nn, bool)
+        is_ind[independent] = True
+        top = np.flatnonzero((p[2] == 0.0) & is_ind)
         rel = p[:2, top].T[:, None, :] - pos[None, :, :]  # (ntop, n, 2)
         loc_x = rel[..., 0] * c + rel[..., 1] * s
         loc_y = -rel[..., 0] * s + rel[..., 1] * c
@@ -510,8 +667,9 @@ class FEBlockSubstrate(BoundSubstrate):
             )
         owner = np.full(nn, -1)
         owner[top] = owner_top
+        self._owner = owner
 
-        # DOF classes: fixed (lateral, bottom), patch x/y (-> FA DOFs), free
+        # DOF classes of the independent nodes: fixed (lateral, bottom), patch x/y, free
         tol = 1e-9 * m.size
         fixed_node = (
             (np.abs(p[0] - lo_b[0]) < tol)
@@ -525,7 +683,7 @@ class FEBlockSubstrate(BoundSubstrate):
         node = np.repeat(np.arange(nn), 3)
         own = owner[node]
         is_fa = (own >= 0) & (comp < 2)
-        is_free = ~fixed_node[node] & ~is_fa
+        is_free = ~fixed_node[node] & ~is_fa & is_ind[node]
         free = np.flatnonzero(is_free)
         n_i = len(free)
         red = np.full(ndof, -1)
@@ -534,109 +692,366 @@ class FEBlockSubstrate(BoundSubstrate):
         used = np.flatnonzero(red >= 0)
         n_red = n_i + 2 * self.n_fa
         prol = sp.csr_matrix((np.ones(len(used)), (used, red[used])), shape=(ndof, n_red))
-        kred = (prol.T @ kfull @ prol).tocsc()
-        k_ii = kred[:n_i, :n_i]
-        k_if = kred[:n_i, n_i:].toarray()
-        k_ff = kred[n_i:, n_i:].toarray()
-        t0 = time.perf_counter()
-        self._solver = _SPDSolver(k_ii, m.solver)
-        t_fac = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        schur = k_ff.copy()
-        for s0 in range(0, 2 * self.n_fa, 64):
-            x = self._solver.solve(k_if[:, s0 : s0 + 64])
-            schur[:, s0 : s0 + 64] -= k_if.T @ x
-        self._k = 0.5 * (schur + schur.T)
-        t_schur = time.perf_counter() - t0
-        self._k_if = k_if
+        if self._node_prol is not None:  # hanging nodes follow the independent ones
+            hang = sp.kron(self._node_prol, sp.identity(3, format="csr"), format="csr")
+            cols = (3 * np.asarray(independent)[:, None] + np.arange(3)).ravel()
+            expand = sp.csr_matrix(
+                (np.ones(len(cols)), (cols, np.arange(len(cols)))), shape=(ndof, len(cols))
+            )
+            prol = (hang @ (expand.T @ prol)).tocsr()
         self._prol = prol
         self._n_i = n_i
-        self._top_grid = (len(xs), len(ys))
-        self.info = MeshInfo(
+
+        # the homogeneous pre-stretched state (exact for the Q1 mesh: it is linear)
+        lam = self.prestretch.stretch
+        lam_z = m.thickness_stretch(self.prestretch.area_strain)
+        self.thickness_stretch = lam_z
+        hom = np.stack(
+            [(lam - 1.0) * p[0], (lam - 1.0) * p[1], (lam_z - 1.0) * (p[2] + m.thickness)]
+        )
+        self._hom = hom.T.ravel()
+        h_min = float((p[:, t].max(axis=1) - p[:, t].min(axis=1)).min())
+        self._states: dict[bytes, NDArray] = {}
+        self._tangents: dict[bytes, tuple[NDArray, float, float]] = {}
+        self.newton: NewtonInfo | None = None
+        if m.material == "linear":
+            kfull = _assemble(p, t, m.mu, m.kappa)
+            self._nh = None
+            self._e_pre = 0.0
+        else:
+            from .neohookean import NeoHookeanBoxes
+
+            self._nh = NeoHookeanBoxes(p, t, 0.5 * m.mu, 2.0 / m.kappa)
+            self._e_pre = self._nh.energy(self._hom)
+            # Newton's trust region: one element edge at the patches per iteration
+            self._max_step = h_min
+            # round-off of Π: ~1e-14 of C10 × the block's volume × (strain + 1e-3)
+            vol = m.size**2 * m.thickness
+            self._energy_noise = 1e-14 * 0.5 * m.mu * vol * (abs(lam - 1.0) + 1e-3)
+        t_mesh = time.perf_counter() - t0
+        self._info_base = dict(
+            mesh=m.mesh,
             n_elements=t.shape[1],
             n_nodes=nn,
             n_dofs=n_red,
             patch_nodes=tuple(int(v) for v in counts),
-            shape=(len(xs) - 1, len(ys) - 1, len(zs) - 1),
-            solver=self._solver.backend,
-            t_assemble=t_asm,
-            t_factor=t_fac,
-            t_schur=t_schur,
+            shape=shape,
+            h_min=h_min,
+            t_mesh=t_mesh,
         )
+        if self._nh is None:
+            self._k, self._solver, self._k_if, tf, ts = self._condense(kfull)
+            self._set_info(tf, ts)
+        else:
+            self._set_info(0.0, 0.0)
+            zero = np.zeros(2 * self.n_fa)
+            t0 = time.perf_counter()
+            r, its, res = self._newton(np.zeros(n_red), fixed_fa=True)
+            if r is None:  # the homogeneous state is exact: only round-off to remove
+                raise GeometryError(
+                    f"the pre-stretched block is not in equilibrium (residual {res:.3g} nN)"
+                )
+            self.newton = NewtonInfo(its, res, 0.0, time.perf_counter() - t0)
+            self._states[zero.tobytes()] = r
+
+    @property
+    def linear(self) -> bool:
+        """True for the linear material (constant stiffness)."""
+        return self._nh is None
+
+    def _set_info(self, t_factor: float, t_schur: float) -> None:
+        backend = getattr(getattr(self, "_solver", None), "backend", None)
+        if backend is None:
+            backend = (
+                "cholmod" if (self.model.solver != "superlu" and _cholmod_cholesky) else "superlu"
+            )
+        self.info = MeshInfo(solver=backend, t_factor=t_factor, t_schur=t_schur, **self._info_base)
+
+    # -- linear algebra ------------------------------------------------------------------
+    def _condense(self, kfull: sp.spmatrix):
+        """Schur complement on the FA DOFs of ``Pᵀ K P``: (S, solver of K_ii, K_if, times)."""
+        n_i = self._n_i
+        kred = (self._prol.T @ kfull @ self._prol).tocsc()
+        k_ii = kred[:n_i, :n_i]
+        k_if = kred[:n_i, n_i:].toarray()
+        k_ff = kred[n_i:, n_i:].toarray()
+        t0 = time.perf_counter()
+        solver = _SPDSolver(k_ii, self.model.solver)
+        t_fac = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        schur = k_ff.copy()
+        for s0 in range(0, k_if.shape[1], 64):
+            x = solver.solve(k_if[:, s0 : s0 + 64])
+            schur[:, s0 : s0 + 64] -= k_if.T @ x
+        t_schur = time.perf_counter() - t0
+        return 0.5 * (schur + schur.T), solver, k_if, t_fac, t_schur
+
+    def _full(self, r: NDArray) -> NDArray:
+        """Full nodal displacement (3 n_nodes,) from the pre-stretched state plus P r."""
+        return self._hom + self._prol @ r
+
+    def _reduced_hessian(self, r: NDArray) -> sp.csc_matrix:
+        return (self._prol.T @ self._nh.hessian(self._full(r)) @ self._prol).tocsc()
+
+    def _newton(
+        self, r: NDArray, fixed_fa: bool, loads: NDArray | None = None
+    ) -> tuple[NDArray | None, int, float]:
+        """Minimise Π(hom + P r) − loads·U over the interior (and the FA DOFs unless fixed).
+
+        Returns (r, iterations, residual); r is None when a tangent is not
+        positive definite or the iteration limit is reached (the caller
+        shortens the increment).
+        """
+        m, nh = self.model, self._nh
+        n_i = self._n_i
+        sl = slice(0, n_i) if fixed_fa else slice(None)
+        ext = np.zeros(len(r))
+        if loads is not None:
+            ext[n_i:] = loads
+
+        def total(rr):
+            return nh.energy(self._full(rr)) - ext @ rr
+
+        r = r.copy()
+        e = total(r)
+        res = math.inf
+        sigma = 0.0
+        for it in range(m.max_newton + 1):
+            try:
+                g = self._prol.T @ nh.gradient(self._full(r)) - ext
+            except GeometryError:  # an element inverted at r
+                return None, it, res
+            res = float(np.abs(g[sl]).max()) if g[sl].size else 0.0
+            if res < m.newton_tol:
+                return r, it, res
+            if it == m.max_newton:
+                return None, it, res
+            tf = time.perf_counter()
+            try:
+                hess = self._reduced_hessian(r)[sl, sl].tocsc()
+            except GeometryError:
+                return None, it, res
+            step = np.zeros(len(r))
+            step[sl], sigma = _shifted_solve(hess, g[sl], m.solver, sigma)
+            self._set_info(time.perf_counter() - tf, 0.0)
+            slope = float(g @ step)
+            if not slope < 0.0:  # no descent direction even with the shift
+                return None, it, res
+            # trust region: no node moves more than max_step in one iteration
+            largest = float(np.abs(self._prol @ step).max())
+            alpha = min(1.0, self._max_step / largest) if largest > 0 else 1.0
+            g_norm = float(np.linalg.norm(g[sl]))
+            while True:  # backtracking on the energy (inversion -> inf -> shorter step)
+                trial = r + alpha * step
+                e_new = total(trial)
+                if e_new <= e + 1e-4 * alpha * slope:
+                    break
+                if abs(e_new - e) <= self._energy_noise:  # round-off: the force norm decides
+                    try:
+                        g_new = self._prol.T @ nh.gradient(self._full(trial)) - ext
+                    except GeometryError:
+                        g_new = None
+                    if g_new is not None and np.linalg.norm(g_new[sl]) < g_norm:
+                        break
+                if alpha < 1e-8:
+                    return None, it, res
+                alpha *= 0.5
+            r, e = trial, e_new
+        return None, m.max_newton, res
+
+    def _solve(self, r0: NDArray, target: NDArray, fixed_fa: bool, depth: int = 0) -> NDArray:
+        """Equilibrium from the equilibrated state r0 to a new FA displacement or load target.
+
+        ``fixed_fa``: target = FA displacements (2n,), else FA loads (2n,).
+        r0 is an equilibrium state (under its own FA displacements or loads).
+        The predictor is the tangent step for the increment (the interior's
+        response to the moved patches, or the first full Newton step under
+        the added load); Newton with an energy line search corrects it. An
+        increment that inverts an element or meets an indefinite tangent is
+        halved (at most 6 levels deep).
+        """
+        if depth == 0:
+            self._acc = [0, 0, time.perf_counter()]
+        n_i = self._n_i
+        out, its, res = None, 0, math.inf
+        try:
+            if fixed_fa:  # tangent predictor: the interior's response to the moved patches
+                kred = self._reduced_hessian(r0)
+                g0 = self._prol.T @ self._nh.gradient(self._full(r0))
+                solver = _SPDSolver(kred[:n_i, :n_i], self.model.solver)
+                r = r0.copy()
+                r[n_i:] = target
+                r[:n_i] -= solver.solve(g0[:n_i] + kred[:n_i, n_i:] @ (target - r0[n_i:]))
+                if math.isfinite(self._nh.energy(self._full(r))):
+                    out, its, res = self._newton(r, True)
+            else:  # the first Newton step (full tangent) is the predictor
+                out, its, res = self._newton(r0, False, target)
+        except _NotPositiveDefinite:
+            out = None
+        if out is None:
+            if depth >= 6:
+                raise GeometryError(
+                    f"the neo-Hookean block found no equilibrium for this FA increment even "
+                    f"after halving it 6 times (last residual {res:.3g} nN): the FA "
+                    "displacements or loads are too large for the mesh near the patches"
+                )
+            if fixed_fa:
+                mid_target = 0.5 * (r0[n_i:] + target)
+            else:
+                mid_target = 0.5 * (self._load_of(r0) + target)
+            mid = self._solve(r0, mid_target, fixed_fa, depth + 1)
+            return self._solve(mid, target, fixed_fa, depth + 1)
+        self._acc[0] += its
+        self._acc[1] += 1
+        self.newton = NewtonInfo(
+            iterations=self._acc[0],
+            residual=res,
+            energy=self._nh.energy(self._full(out)) - self._e_pre,
+            wall_time=time.perf_counter() - self._acc[2],
+            increments=self._acc[1],
+        )
+        return out
+
+    def _load_of(self, r: NDArray) -> NDArray:
+        """The FA loads (force on the substrate, 2n) that hold state r in equilibrium."""
+        return (self._prol.T @ self._nh.gradient(self._full(r)))[self._n_i :]
+
+    def _state(self, u: NDArray) -> NDArray:
+        """Reduced solution vector with the FA DOFs at u (n, 2) (nonlinear: cached solve)."""
+        key = np.ascontiguousarray(u, float).ravel().tobytes()
+        if key not in self._states:
+            start = min(
+                self._states.values(),
+                key=lambda rr: float(np.abs(rr[self._n_i :] - u.ravel()).max()),
+            )
+            if len(self._states) >= 8:
+                self._states.pop(next(iter(self._states)))
+            self._states[key] = self._solve(start, u.ravel().astype(float), fixed_fa=True)
+        return self._states[key]
 
     # -- the interface -----------------------------------------------------------------
     def stiffness(self, u: ArrayLike | None = None) -> NDArray[np.float64]:
-        """Condensed FA stiffness (2n, 2n) [nN/µm] (linear block: independent of u)."""
-        if u is not None:
-            self._vector(u, "u")
-        return self._k
+        """Condensed FA stiffness (2n, 2n) [nN/µm]: the tangent about FA displacements u.
+
+        Linear block: independent of u. Neo-Hookean: the Schur complement of
+        the Hessian at the equilibrium state with the FAs at u (default 0,
+        the pre-stretched state).
+        """
+        uu = np.zeros((self.n_fa, 2)) if u is None else self._vector(u, "u")
+        if self._nh is None:
+            return self._k
+        key = uu.ravel().tobytes()
+        if key not in self._tangents:
+            hess = self._nh.hessian(self._full(self._state(uu)))
+            k, _, _, tf, ts = self._condense(hess)
+            self._set_info(tf, ts)
+            if len(self._tangents) >= 4:
+                self._tangents.pop(next(iter(self._tangents)))
+            self._tangents[key] = k
+        return self._tangents[key]
+
+    def compliance(self, u: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Condensed FA compliance ``K(u)⁻¹`` (2n, 2n) [µm/nN]."""
+        if self._nh is None and getattr(self, "_g", None) is not None:
+            return self._g
+        g = super().compliance(u)
+        if self._nh is None:
+            self._g = g
+        return g
 
     def forces(self, u: ArrayLike) -> NDArray[np.float64]:
-        """Force on each FA from the substrate, ``−S u`` (n, 2) [nN] (the patch reactions)."""
-        uu = self._vector(u, "u").ravel()
-        return -(self._k @ uu).reshape(-1, 2)
+        """Force on each FA from the substrate (n, 2) [nN]: the patch reactions at u."""
+        uu = self._vector(u, "u")
+        if self._nh is None:
+            return -(self._k @ uu.ravel()).reshape(-1, 2)
+        r = self._state(uu)
+        g = self._prol.T @ self._nh.gradient(self._full(r))
+        return -g[self._n_i :].reshape(-1, 2)
 
     def energy(self, u: ArrayLike) -> float:
-        """Strain energy ``½ uᵀ S u`` [nN·µm] of FA displacements u."""
-        uu = self._vector(u, "u").ravel()
-        return 0.5 * float(uu @ (self._k @ uu))
+        """Strain energy [nN·µm] stored by FA displacements u, relative to the pre-stretch."""
+        uu = self._vector(u, "u")
+        if self._nh is None:
+            return 0.5 * float(uu.ravel() @ (self._k @ uu.ravel()))
+        return self._nh.energy(self._full(self._state(uu))) - self._e_pre
+
+    def fa_displacements(self, loads: ArrayLike) -> NDArray[np.float64]:
+        """FA displacements u (n, 2) [µm] under FA loads (force on the substrate) [nN]."""
+        f = self._vector(loads, "loads")
+        if self._nh is None:
+            return (self.compliance() @ f.ravel()).reshape(-1, 2)
+        zero = self._state(np.zeros((self.n_fa, 2)))
+        r = self._solve(zero, f.ravel(), fixed_fa=False)
+        u = r[self._n_i :].reshape(-1, 2)
+        self._states[u.ravel().tobytes()] = r
+        return u.copy()
+
+    def _field(self, u: NDArray) -> NDArray:
+        """Cell-induced nodal displacement (3 n_nodes,) for FA displacements u."""
+        if self._nh is None:
+            xi = -self._solver.solve(self._k_if @ u.ravel())
+            return self._prol @ np.concatenate([xi, u.ravel()])
+        return self._prol @ self._state(u)
 
     def displacement_field(self, u: ArrayLike) -> NDArray[np.float64]:
-        """Nodal displacement (3, n_nodes) [µm] of the block for FA displacements u."""
-        uu = self._vector(u, "u").ravel()
-        xi = -self._solver.solve(self._k_if @ uu)
-        full = self._prol @ np.concatenate([xi, uu])
-        return full.reshape(-1, 3).T
+        """Nodal displacement (3, n_nodes) [µm] of the block for FA displacements u.
+
+        Relative to the pre-stretched state (add :attr:`prestretch_field` for
+        the displacement from the unstretched block).
+        """
+        return self._field(self._vector(u, "u")).reshape(-1, 3).T
+
+    @property
+    def prestretch_field(self) -> NDArray[np.float64]:
+        """Nodal displacement (3, n_nodes) [µm] of the homogeneous pre-stretched state."""
+        return self._hom.reshape(-1, 3).T
+
+    def surface_matrix(self, points: ArrayLike) -> sp.csr_matrix:
+        """Sparse (m, n_nodes) interpolation of nodal values to surface points (m, 2)."""
+        flat = as_points(points, "points").reshape(-1, 2)
+        lo, hi = self._lo, self._hi
+        out_of = np.any((flat < lo) | (flat > hi), axis=1)
+        if np.any(out_of):
+            k = int(np.flatnonzero(out_of)[0])
+            raise GeometryError(
+                f"points[{k}] = {flat[k].tolist()} is outside the block's surface "
+                f"[{lo[0]:g}, {hi[0]:g}] × [{lo[1]:g}, {hi[1]:g}] µm"
+            )
+        if self.model.mesh == "octree":
+            return self._octree.surface_interpolation(flat)
+        xs, ys = self._grid
+        nz = self.p.shape[1] // (len(xs) * len(ys))
+        node = np.full((len(xs), len(ys)), -1)
+        top = np.flatnonzero(self.p[2] == 0.0)
+        node[np.searchsorted(xs, self.p[0, top]), np.searchsorted(ys, self.p[1, top])] = top
+        del nz
+        i = np.clip(np.searchsorted(xs, flat[:, 0], side="right") - 1, 0, len(xs) - 2)
+        j = np.clip(np.searchsorted(ys, flat[:, 1], side="right") - 1, 0, len(ys) - 2)
+        tx = (flat[:, 0] - xs[i]) / (xs[i + 1] - xs[i])
+        ty = (flat[:, 1] - ys[j]) / (ys[j + 1] - ys[j])
+        cols = np.stack([node[i, j], node[i + 1, j], node[i, j + 1], node[i + 1, j + 1]], 1)
+        w = np.stack([(1 - tx) * (1 - ty), tx * (1 - ty), (1 - tx) * ty, tx * ty], 1)
+        rows = np.repeat(np.arange(len(flat)), 4)
+        return sp.csr_matrix((w.ravel(), (rows, cols.ravel())), shape=(len(flat), self.p.shape[1]))
 
     def surface_displacement(self, points, loads=None, *, u=None, include_prestretch=False):
         """In-plane surface displacement [µm] at reference points (..., 2) (see BoundSubstrate).
 
-        Bilinear interpolation of the FE field on the top surface (exact for
-        the discrete solution). Give the FA ``loads`` [nN] (then ``u = G
-        loads``) or the FA displacements ``u`` [µm].
+        The FE field on the top surface, interpolated with the mesh's own
+        bilinear face functions (exact for the discrete solution). Give the FA
+        ``loads`` [nN] (then u solves the block under them) or the FA
+        displacements ``u`` [µm]. Without ``include_prestretch`` it is the
+        cell-induced part, relative to the pre-stretched block.
         """
         if (loads is None) == (u is None):
             raise ParameterError(
                 "give exactly one of loads (FA forces, nN) or u (FA displacements)"
             )
-        if loads is not None:
-            f = self._vector(loads, "loads").ravel()
-            uu = (self.compliance() @ f).reshape(-1, 2)
-        else:
-            uu = self._vector(u, "u")
+        uu = self.fa_displacements(loads) if loads is not None else self._vector(u, "u")
         pts = as_points(points, "points")
-        flat = pts.reshape(-1, 2)
-        xs, ys = self._xs, self._ys
-        out_of = (
-            (flat[:, 0] < xs[0])
-            | (flat[:, 0] > xs[-1])
-            | (flat[:, 1] < ys[0])
-            | (flat[:, 1] > ys[-1])
-        )
-        if np.any(out_of):
-            k = int(np.flatnonzero(out_of)[0])
-            raise GeometryError(
-                f"points[{k}] = {flat[k].tolist()} is outside the block's surface "
-                f"[{xs[0]:g}, {xs[-1]:g}] × [{ys[0]:g}, {ys[-1]:g}] µm"
-            )
-        field = self.displacement_field(uu)
-        p = self.mesh.p
-        top = np.flatnonzero(p[2] == 0.0)
-        ix = np.searchsorted(xs, p[0, top]).clip(0, len(xs) - 1)
-        iy = np.searchsorted(ys, p[1, top]).clip(0, len(ys) - 1)
-        grid = np.zeros((len(xs), len(ys), 2))
-        grid[ix, iy] = field[:2, top].T
-        i = np.clip(np.searchsorted(xs, flat[:, 0], side="right") - 1, 0, len(xs) - 2)
-        j = np.clip(np.searchsorted(ys, flat[:, 1], side="right") - 1, 0, len(ys) - 2)
-        tx = ((flat[:, 0] - xs[i]) / (xs[i + 1] - xs[i]))[:, None]
-        ty = ((flat[:, 1] - ys[j]) / (ys[j + 1] - ys[j]))[:, None]
-        res = (
-            (1 - tx) * (1 - ty) * grid[i, j]
-            + tx * (1 - ty) * grid[i + 1, j]
-            + (1 - tx) * ty * grid[i, j + 1]
-            + tx * ty * grid[i + 1, j + 1]
-        )
-        res = res.reshape(pts.shape)
+        w = self.surface_matrix(pts)
+        field = self._field(uu).reshape(-1, 3)
+        res = (w @ field[:, :2]).reshape(pts.shape)
         if include_prestretch:
             res = res + self.prestretch.displacement(pts)
         return res

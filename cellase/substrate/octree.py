@@ -62,7 +62,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import GeometryError, ParameterError
-from .base import as_points, check_positive
+from .base import as_points, check_patch_size, check_positive
 
 __all__ = ["OctreeMesh", "octree_block"]
 
@@ -442,19 +442,7 @@ def _check_targets(
     c = as_points(centres, "centres")
     if c.ndim != 2:
         raise ParameterError(f"centres has shape {c.shape}; expected (n, 2) [x, y in µm]")
-    try:
-        a, b = (float(v) for v in semi_axes)
-    except (TypeError, ValueError):
-        raise ParameterError(
-            f"semi_axes = {semi_axes!r} must be two lengths (a, b) in µm, a >= b > 0"
-        ) from None
-    a = check_positive(a, "semi_axes[0]", "µm")
-    b = check_positive(b, "semi_axes[1]", "µm")
-    if b > a:
-        raise ParameterError(
-            f"semi_axes = {semi_axes!r}: the first entry is the major semi-axis and must be "
-            "the larger one"
-        )
+    a, b = check_patch_size(semi_axes, "semi_axes", "semi-axis")
     try:
         ang = np.asarray(angles, dtype=float)
     except (TypeError, ValueError):

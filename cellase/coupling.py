@@ -1,0 +1,560 @@
+r"""Cell on a deformable substrate (SPEC §6): the FA force balance, two ways.
+
+At every focal adhesion k the force of the cell network on the FA node,
+``f_C(k)``, and the force of the substrate on it, ``f_S(k)``, must balance at
+a common FA displacement u(k):
+
+.. math::
+
+    R(k) = f_S(k) + f_C(k) = 0, \qquad
+    R_\text{cell} = \sqrt{\textstyle\sum_k |R(k)|^2}\ \text{[nN]}.
+
+``u(k)`` is measured from the FA's position on the pre-stretched, cell-free
+substrate, ``√(1 + ε_A) X`` (SPEC §4: the FAs start there), so the 0 % and
+10 % load cases differ only in where the FAs start and in the substrate's
+state (:mod:`cellase.substrate`).
+
+``method="monolithic"``
+    The equilibrium is the minimum of the network energy plus the
+    substrate's energy in the FA displacements, over all node positions with
+    the FAs free. :class:`cellase.optimize.Newton` minimises it with the
+    network's sparse Hessian plus the substrate's dense condensed FA
+    stiffness in the FA rows (``SumCalculator`` of
+    :class:`~cellase.calculators.NetworkCalculator` and
+    :class:`~cellase.substrate.SubstrateCalculator`). A nonlinear substrate
+    (the neo-Hookean :class:`~cellase.substrate.FEBlock`) is replaced by its
+    quadratic model about the current FA displacements (force and tangent
+    there), the coupled problem is solved with it, and the substrate is
+    re-linearised at the new FA displacements until ``R_cell < tol`` — Newton's
+    method on the FA balance, one outer iteration per nonlinear substrate
+    solve.
+``method="lm"``
+    The reference's staggered scheme: relax the cell with its FAs held at
+    ``λX + u``, evaluate the substrate at u, and update each FA by a damped
+    Gauss–Newton (Levenberg–Marquardt) step with its own 2 × 2 Jacobian
+    ``J_k = ∂R(k)/∂u(k)``, cross terms between FAs neglected.
+    ``jacobian="fd"`` (as the reference): finite differences, each FA moved
+    alone by δ along x and along y and the cell relaxed again (2 n_FA warm
+    started relaxations per iteration); the substrate's part is the FA's
+    diagonal block of its stiffness — exact for the linear models, the
+    tangent (the δ → 0 limit) for the neo-Hookean block, whose finite
+    differences would cost 2 n_FA nonlinear solves. ``jacobian="tangent"``
+    takes the cell's part from the diagonal blocks of the condensed cell
+    stiffness too (one factorisation of the network Hessian; the δ → 0
+    limit of the same differences, and far cheaper).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from ase import Atoms
+from ase.calculators.mixing import SumCalculator
+from ase.constraints import FixAtoms
+from numpy.typing import ArrayLike, NDArray
+
+from .calculators import NetworkCalculator
+from .errors import ConvergenceError, ParameterError, TopologyError
+from .optimize import Newton, _factorize, _resolve_solver
+from .relaxation import fa_stretch, prepare, relax
+from .substrate.base import BoundSubstrate, SubstrateModel
+from .substrate.calculator import SubstrateCalculator
+
+__all__ = ["METHODS", "CoupledResult", "LinearizedSubstrate", "couple"]
+
+#: Methods of :func:`couple`.
+METHODS = ("monolithic", "lm")
+
+
+@dataclass
+class CoupledResult:
+    """Outcome of :func:`couple`.
+
+    Attributes
+    ----------
+    atoms : ase.Atoms
+        The relaxed network on the deformed substrate (FA nodes at
+        ``λ X + u``), with a :class:`~cellase.calculators.NetworkCalculator`.
+    substrate : BoundSubstrate
+        The substrate bound to the FAs (its ``surface_displacement`` gives
+        the field for TFM; :meth:`surface_displacement` here applies it to
+        this state).
+    fa_indices : ndarray of int
+        Atom indices of the FA nodes (row order of the FA arrays).
+    fa_displacements : ndarray, shape (n_FA, 2)
+        u(k) [µm], from the pre-stretched position λ X.
+    fa_forces_cell : ndarray, shape (n_FA, 2)
+        f_C(k): the force of the network on each FA node [nN] — the traction
+        force the cell transmits to the substrate.
+    fa_forces_substrate : ndarray, shape (n_FA, 2)
+        f_S(k): the force of the substrate on each FA node [nN].
+    R_cell : float
+        ``sqrt(Σ |f_S + f_C|²)`` [nN].
+    history : list of float
+        R_cell after each iteration; the first entry is the start, the cell
+        relaxed with its FAs held at λ X (the uncoupled cell problem, whose
+        FA forces the substrate has not yet answered). Monolithic: per
+        Newton step (per outer iteration for a nonlinear substrate); LM: per
+        LM iteration.
+    residual_network : float
+        2-norm of the forces on the non-FA nodes [nN] (the cell's own
+        equilibrium).
+    iterations : int
+    wall_time : float
+        Seconds.
+    converged : bool
+        ``R_cell < tol`` and the network in equilibrium to tol.
+    method : str
+    area_strain : float
+    energy_cell, energy_substrate : float
+        Network and substrate energies [nN·µm].
+    damping : float
+        LM: the damping used (0 for monolithic).
+    history_time : list of float
+        Seconds since the call began at each history entry (the set-up —
+        the rigid relaxation and binding the substrate — comes first).
+    extra : dict
+        Method details (e.g. ``inner_newton_steps`` of the nonlinear path).
+    """
+
+    atoms: Atoms
+    substrate: BoundSubstrate
+    fa_indices: NDArray
+    fa_displacements: NDArray
+    fa_forces_cell: NDArray
+    fa_forces_substrate: NDArray
+    R_cell: float
+    history: list[float]
+    residual_network: float
+    iterations: int
+    wall_time: float
+    converged: bool
+    method: str
+    area_strain: float
+    energy_cell: float
+    energy_substrate: float
+    damping: float = 0.0
+    history_time: list[float] = field(default_factory=list)
+    extra: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        return (
+            f"CoupledResult(method={self.method!r}, area_strain={self.area_strain:g}, "
+            f"n_fa={len(self.fa_indices)}, R_cell={self.R_cell:.3e} nN, "
+            f"iterations={self.iterations}, wall_time={self.wall_time:.2f} s, "
+            f"converged={self.converged})"
+        )
+
+    @property
+    def residuals(self) -> NDArray[np.float64]:
+        """R(k) = f_S(k) + f_C(k) per FA (n_FA, 2) [nN]."""
+        return self.fa_forces_substrate + self.fa_forces_cell
+
+    @property
+    def fa_force_magnitudes(self) -> NDArray[np.float64]:
+        """|f_C(k)| per FA [nN] (the traction forces)."""
+        return np.linalg.norm(self.fa_forces_cell, axis=1)
+
+    @property
+    def mean_fa_force(self) -> float:
+        """Mean traction force per FA [nN]."""
+        return float(self.fa_force_magnitudes.mean())
+
+    def fa_force_histogram(self, bins: int | ArrayLike = 20, range=None):
+        """``np.histogram`` of the FA force magnitudes [nN]: (counts, bin edges)."""
+        return np.histogram(self.fa_force_magnitudes, bins=bins, range=range)
+
+    @property
+    def strain_energy(self) -> float:
+        """Elastic energy the cell has put into the substrate [nN·µm = fJ]."""
+        return self.energy_substrate
+
+    @property
+    def dipole_moment(self) -> NDArray[np.float64]:
+        """First moment of the traction forces ``M_ij = Σ_k x_i(k) f_j(k)`` [nN·µm].
+
+        ``x`` the FA position relative to the FA centroid, ``f`` the force
+        the cell applies to the substrate (f_C). For forces in balance it
+        does not depend on the origin.
+        """
+        x = self.atoms.positions[self.fa_indices, :2]
+        x = x - x.mean(axis=0)
+        return np.einsum("ki,kj->ij", x, self.fa_forces_cell)
+
+    @property
+    def contractile_moment(self) -> float:
+        """``−tr M`` [nN·µm]: positive for a cell that pulls its FAs inwards."""
+        return float(-np.trace(self.dipole_moment))
+
+    def surface_displacement(self, points: ArrayLike, include_prestretch: bool = False):
+        """Substrate surface displacement [µm] at reference points (..., 2) in this state."""
+        return self.substrate.surface_displacement(
+            points, u=self.fa_displacements, include_prestretch=include_prestretch
+        )
+
+
+class LinearizedSubstrate(BoundSubstrate):
+    """The quadratic model of a bound substrate about FA displacements u₀.
+
+    ``f(u) = f(u₀) − K(u₀)(u − u₀)``, ``E(u) = E(u₀) − f(u₀)·(u − u₀) +
+    ½ (u − u₀)ᵀ K(u₀) (u − u₀)``: what the monolithic Newton sees of a
+    nonlinear substrate in one outer iteration.
+    """
+
+    linear = True
+
+    def __init__(self, base: BoundSubstrate, u0: ArrayLike):
+        self.model = base.model
+        self.positions = base.positions
+        self.angles = base.angles
+        self.prestretch = base.prestretch
+        self.base = base
+        self.u0 = base._vector(u0, "u0").copy()
+        self.f0 = base.forces(self.u0).ravel()
+        self.e0 = base.energy(self.u0)
+        self.k0 = base.stiffness(self.u0)
+
+    def forces(self, u):
+        du = self._vector(u, "u").ravel() - self.u0.ravel()
+        return (self.f0 - self.k0 @ du).reshape(-1, 2)
+
+    def stiffness(self, u=None):
+        return self.k0
+
+    def energy(self, u):
+        du = self._vector(u, "u").ravel() - self.u0.ravel()
+        return self.e0 - float(self.f0 @ du) + 0.5 * float(du @ (self.k0 @ du))
+
+    def surface_displacement(self, points, loads=None, *, u=None, include_prestretch=False):
+        return self.base.surface_displacement(
+            points, loads, u=u, include_prestretch=include_prestretch
+        )
+
+
+# -- helpers ---------------------------------------------------------------------------------
+
+
+class _Trace(list):
+    """R_cell history that also stamps each entry with ``time.perf_counter()``."""
+
+    def __init__(self):
+        super().__init__()
+        self.times: list[float] = []
+
+    def append(self, value):
+        super().append(value)
+        self.times.append(time.perf_counter())
+
+
+def _bind(
+    cell: Atoms, substrate, area_strain: float, orientations, rigid_forces
+) -> BoundSubstrate:
+    fa = np.flatnonzero(cell.arrays["fa"])
+    ref = np.asarray(cell.arrays["reference"], float)[fa, :2]
+    if isinstance(substrate, BoundSubstrate):
+        if substrate.n_fa != len(fa) or not np.allclose(substrate.positions, ref):
+            raise ParameterError(
+                f"the bound substrate has {substrate.n_fa} FAs at other positions than the "
+                f"cell's {len(fa)} FA nodes; pass the model (e.g. Layer()) to bind it here"
+            )
+        if substrate.prestretch.area_strain != float(area_strain):
+            raise ParameterError(
+                f"area_strain = {area_strain!r} differs from the bound substrate's "
+                f"({substrate.prestretch.area_strain:g})"
+            )
+        return substrate
+    if not isinstance(substrate, SubstrateModel):
+        raise ParameterError(
+            "substrate must be a cellase.substrate model (HalfSpace(), Layer(), FEBlock()) "
+            f"or a bound substrate, not {type(substrate).__name__}"
+        )
+    if isinstance(orientations, str):
+        if orientations != "forces":
+            raise ParameterError(
+                f"orientations = {orientations!r}; expected 'forces', None (towards the FA "
+                "centroid) or (n_FA,) angles / (n_FA, 2) vectors"
+            )
+        orientations = rigid_forces
+    return substrate.bind(ref, orientations, area_strain)
+
+
+def _fa_forces(net: NetworkCalculator, atoms: Atoms, fa: NDArray) -> tuple[NDArray, float, float]:
+    """(f_C at the FAs, residual of the other nodes, network energy)."""
+    net.calculate(atoms, ["energy", "forces"], ["positions"])
+    f = net.results["forces"][:, :2]
+    other = np.ones(len(atoms), bool)
+    other[fa] = False
+    return f[fa].copy(), float(np.linalg.norm(f[other])), float(net.results["energy"])
+
+
+def _result(work, sub, fa, method, area_strain, history, its, t0, tol, damping=0.0, **extra):
+    u = work.positions[fa, :2] - sub.reference_positions
+    net = NetworkCalculator(activated=True)
+    f_c, res_net, e_c = _fa_forces(net, work, fa)
+    f_s = sub.forces(u)
+    r_cell = float(np.linalg.norm(f_s + f_c))
+    out = work.copy()
+    out.set_constraint(FixAtoms(indices=fa))
+    out.calc = NetworkCalculator(activated=True)
+    return CoupledResult(
+        atoms=out,
+        substrate=sub,
+        fa_indices=fa,
+        fa_displacements=u,
+        fa_forces_cell=f_c,
+        fa_forces_substrate=f_s,
+        R_cell=r_cell,
+        history=list(history),
+        history_time=[t - t0 for t in getattr(history, "times", [])],
+        residual_network=res_net,
+        iterations=its,
+        wall_time=time.perf_counter() - t0,
+        converged=bool(r_cell < tol and res_net < tol),
+        method=method,
+        area_strain=float(area_strain),
+        energy_cell=e_c,
+        energy_substrate=float(sub.energy(u)),
+        damping=damping,
+        extra=extra,
+    )
+
+
+# -- monolithic ------------------------------------------------------------------------------
+
+
+def _monolithic_inner(work, sub, fa, tol, steps, history, logfile) -> int:
+    """Newton on network + (linear) substrate; appends R_cell per step to history."""
+    net = NetworkCalculator(activated=True)
+    work.calc = SumCalculator([net, SubstrateCalculator(sub)])
+    work.set_constraint()
+    opt = Newton(work, logfile=logfile, norm="l2")
+
+    def record():
+        f = work.get_forces()[:, :2]
+        history.append(float(np.linalg.norm(f[fa])))
+
+    opt.attach(record, interval=1)
+    opt.run(fmax=tol, steps=steps)
+    return int(opt.nsteps)
+
+
+def _monolithic(work, sub, fa, tol, max_iter, logfile):
+    history = _Trace()
+    if sub.linear:
+        its = _monolithic_inner(work, sub, fa, tol, max_iter, history, logfile)
+        return its, history, {}
+    # nonlinear substrate: outer Newton on the FA balance, substrate re-linearised each time
+    outer = 0
+    u = work.positions[fa, :2] - sub.reference_positions
+    inner_total = 0
+    net = NetworkCalculator(activated=True)
+    while True:
+        f_c, res_net, _ = _fa_forces(net, work, fa)
+        r = float(np.linalg.norm(sub.forces(u) + f_c))
+        history.append(r)
+        if (r < tol and res_net < tol) or outer >= max_iter:
+            break
+        lin = LinearizedSubstrate(sub, u)
+        inner_total += _monolithic_inner(work, lin, fa, 0.1 * tol, 1000, [], logfile)
+        u = work.positions[fa, :2] - sub.reference_positions
+        outer += 1
+    return outer, history, {"inner_newton_steps": inner_total}
+
+
+# -- the reference LM scheme ----------------------------------------------------------------
+
+
+def _cell_forces_at(work: Atoms, fa: NDArray, x_fa: NDArray, tol: float) -> tuple[NDArray, float]:
+    """Relax the network with its FAs held at x_fa (warm start); f_C at the FAs."""
+    pos = work.get_positions()
+    pos[fa, :2] = x_fa
+    work.set_constraint()
+    work.set_positions(pos)
+    work.set_constraint(FixAtoms(indices=fa))
+    work.calc = NetworkCalculator(activated=True)
+    Newton(work, logfile=None, norm="l2").run(fmax=tol, steps=1000)
+    f = work.get_forces(apply_constraint=False)[:, :2]
+    other = np.ones(len(work), bool)
+    other[fa] = False
+    return f[fa].copy(), float(np.linalg.norm(f[other]))
+
+
+def _cell_tangent_blocks(work: Atoms, fa: NDArray, solver: str) -> NDArray:
+    """Diagonal 2 × 2 blocks of the cell's condensed FA stiffness (n_FA, 2, 2) [nN/µm].
+
+    ``K_C = H_ff − H_fi H_ii⁻¹ H_if`` of the network Hessian at the relaxed
+    state (i: non-FA nodes), only its per-FA diagonal blocks.
+    """
+    net = NetworkCalculator(activated=True)
+    h = net.get_hessian(work, modified=True).tocsr()
+    n = len(work)
+    is_fa = np.zeros(n, bool)
+    is_fa[fa] = True
+    dof_f = (2 * fa[:, None] + np.arange(2)).ravel()
+    dof_i = np.flatnonzero(~np.repeat(is_fa, 2))
+    h_ii = h[dof_i][:, dof_i].tocsc()
+    scale = max(float(np.mean(np.abs(h_ii.diagonal()))), 1e-300)
+    h_ii = h_ii + 1e-10 * scale * sp.identity(len(dof_i), format="csc")
+    h_if = h[dof_i][:, dof_f].toarray()
+    h_ff = h[dof_f][:, dof_f].toarray()
+    solve = _factorize(h_ii.tocsc(), _resolve_solver(solver), False)
+    x = solve(h_if)
+    k = h_ff - h_if.T @ x
+    m = len(fa)
+    return k.reshape(m, 2, m, 2)[np.arange(m), :, np.arange(m), :]
+
+
+def _lm(work, sub, fa, tol, max_iter, damping, jacobian, fd_step):
+    lam = sub.reference_positions
+    n = len(fa)
+    u = work.positions[fa, :2] - lam
+    history = _Trace()
+    its = 0
+    res_net = math.inf
+    while True:
+        f_c, res_net = _cell_forces_at(work, fa, lam + u, 0.1 * tol)
+        r = sub.forces(u) + f_c
+        history.append(float(np.linalg.norm(r)))
+        if history[-1] < tol or its >= max_iter:
+            break
+        if jacobian == "tangent":
+            ks = sub.stiffness(u).reshape(n, 2, n, 2)
+            ks_blocks = ks[np.arange(n), :, np.arange(n), :]  # (n, 2, 2)
+            jac = -(ks_blocks + _cell_tangent_blocks(work, fa, "auto"))
+        else:  # per-FA finite differences: each FA alone moved by δ along x, then y
+            base = work.get_positions()
+            ks = sub.stiffness(u).reshape(n, 2, n, 2)  # linear models: exact differences
+            jac = -ks[np.arange(n), :, np.arange(n), :]
+            for k in range(n):
+                for c in range(2):
+                    x = lam + u
+                    x[k, c] += fd_step
+                    f_p, _ = _cell_forces_at(work, fa, x, 0.1 * tol)
+                    jac[k, :, c] += (f_p[k] - f_c[k]) / fd_step
+                    work.set_constraint()
+                    work.set_positions(base)
+        jtj = np.einsum("kji,kjl->kil", jac, jac)
+        tr = np.trace(jtj, axis1=1, axis2=2)[:, None, None] / 2.0
+        mu = (damping + 1e-12) * tr  # (the floor keeps a degenerate J solvable)
+        step = -np.linalg.solve(jtj + mu * np.eye(2), np.einsum("kji,kj->ki", jac, r)[..., None])
+        u = u + step[..., 0]
+        its += 1
+    # leave the network relaxed at the last u
+    return its, history, {"jacobian": jacobian, "network_residual": res_net}
+
+
+# -- the entry point ----------------------------------------------------------------------------
+
+
+def couple(
+    cell: Atoms,
+    substrate: SubstrateModel | BoundSubstrate,
+    area_strain: float = 0.0,
+    method: str = "monolithic",
+    tol: float = 1e-6,
+    *,
+    max_iter: int | None = None,
+    orientations: ArrayLike | str | None = "forces",
+    damping: float = 0.0,
+    jacobian: str = "tangent",
+    fd_step: float = 1e-3,
+    logfile: str | None = None,
+    raise_on_failure: bool = False,
+) -> CoupledResult:
+    """Relax a cell on a deformable substrate: the FA force balance of SPEC §6.
+
+    Parameters
+    ----------
+    cell : ase.Atoms
+        A network from :mod:`cellase.build` (not modified).
+    substrate : SubstrateModel or BoundSubstrate
+        E.g. ``cellase.substrate.Layer()``; bound here to the cell's FA
+        reference positions (with the pre-stretch of the load case).
+    area_strain : float
+        Substrate area strain of the load case (0.0 or 0.1 in SPEC §4): the
+        substrate is pre-stretched equibiaxially, the FAs start at
+        ``√(1 + ε_A) X``.
+    method : {"monolithic", "lm"}
+        Exact monolithic minimisation (default) or the reference's staggered
+        Levenberg–Marquardt scheme (module docstring).
+    tol : float
+        Target R_cell [nN] (also the network's own residual; default 1e-6).
+    max_iter : int, optional
+        Iteration cap: Newton steps (monolithic, linear substrate; default
+        1000), outer re-linearisations (nonlinear substrate; default 20) or
+        LM iterations (default 10, as in the reference).
+    orientations : "forces", None or array_like
+        Patch orientations when a model is bound here: "forces" (default) —
+        along the FA forces of the rigid-substrate relaxation; None — towards
+        the FA centroid; or (n_FA,) angles / (n_FA, 2) vectors.
+    damping : float
+        LM: Levenberg–Marquardt damping μ, relative to the mean diagonal of
+        each FA's JᵀJ (default 0: Gauss–Newton per FA).
+    jacobian : {"tangent", "fd"}
+        LM: per-FA 2 × 2 Jacobians from the tangent stiffnesses or from
+        finite differences (module docstring).
+    fd_step : float
+        LM with ``jacobian="fd"``: the FA perturbation δ [µm].
+    logfile : str, optional
+        Newton's log ("-" for stdout).
+    raise_on_failure : bool
+        Raise :class:`~cellase.errors.ConvergenceError` when R_cell ≥ tol
+        (monolithic only; LM is expected to stop short).
+
+    Returns
+    -------
+    CoupledResult
+
+    Examples
+    --------
+    >>> import cellase
+    >>> from cellase.substrate import Layer
+    >>> cell = cellase.build.endothelial_cell(seed=1)
+    >>> res = cellase.couple(cell, Layer(), area_strain=0.1)
+    >>> res.converged, res.R_cell < 1e-6
+    (True, True)
+    """
+    if method not in METHODS:
+        raise ParameterError(f"method = {method!r}; expected one of {', '.join(METHODS)}")
+    if not (isinstance(tol, int | float) and tol > 0 and math.isfinite(tol)):
+        raise ParameterError(f"tol = {tol!r} must be a positive force [nN]")
+    if jacobian not in ("tangent", "fd"):
+        raise ParameterError(f"jacobian = {jacobian!r}; expected 'tangent' or 'fd'")
+    if not (damping >= 0 and math.isfinite(damping)):
+        raise ParameterError(f"damping = {damping!r} must be a finite number >= 0")
+    if not (fd_step > 0 and math.isfinite(fd_step)):
+        raise ParameterError(f"fd_step = {fd_step!r} must be a positive length [µm]")
+    fa_stretch(area_strain)  # validates
+    if "fa" not in cell.arrays or not np.any(cell.arrays["fa"]):
+        raise TopologyError("the cell has no FA nodes (atoms.arrays['fa']): nothing to couple")
+    t0 = time.perf_counter()
+    # both methods start from the cell relaxed on its FAs at λX (the uncoupled problem)
+    rigid = relax(cell, area_strain, fmax=0.1 * tol, raise_on_failure=True)
+    sub = _bind(cell, substrate, area_strain, orientations, rigid.fa_forces)
+    work = prepare(cell, area_strain)
+    work.set_constraint()
+    work.set_positions(rigid.atoms.positions)
+    work.set_constraint(FixAtoms(indices=rigid.fa_indices))
+    fa = np.flatnonzero(work.arrays["fa"])
+    if method == "monolithic":
+        cap = max_iter if max_iter is not None else (1000 if sub.linear else 20)
+        its, history, extra = _monolithic(work, sub, fa, tol, cap, logfile)
+        damp = 0.0
+    else:
+        cap = 10 if max_iter is None else max_iter
+        its, history, extra = _lm(work, sub, fa, tol, cap, damping, jacobian, fd_step)
+        damp = damping
+    if cap < 0:
+        raise ParameterError(f"max_iter = {max_iter!r} must be >= 0")
+    res = _result(work, sub, fa, method, area_strain, history, its, t0, tol, damp, **extra)
+    if method == "monolithic" and not res.converged and raise_on_failure:
+        raise ConvergenceError(
+            f"couple(method='monolithic') stopped after {its} iterations at R_cell = "
+            f"{res.R_cell:.3e} nN (network residual {res.residual_network:.3e} nN) > "
+            f"tol = {tol:g} nN"
+        )
+    return res

@@ -1,0 +1,159 @@
+"""Cell–substrate coupling (cellase.couple): balance, limits, methods, load cases."""
+
+import numpy as np
+import pytest
+from networks import SMALL, TINY
+
+import cellase
+from cellase.errors import ParameterError, TopologyError
+from cellase.substrate import FEBlock, HalfSpace, Layer
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return cellase.build.endothelial_cell(params=SMALL, seed=2)
+
+
+@pytest.fixture(scope="module")
+def layer_runs(cell):
+    return {eps: cellase.couple(cell, Layer(), eps) for eps in (0.0, 0.1)}
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.1])
+def test_monolithic_balance(cell, layer_runs, eps):
+    """At convergence f_S + f_C = 0 at every FA, u = G f_C, and the network is relaxed."""
+    res = layer_runs[eps]
+    assert res.converged and res.R_cell < 1e-6 and res.residual_network < 1e-6
+    assert np.abs(res.residuals).max() < 1e-6
+    sub = res.substrate
+    np.testing.assert_allclose(
+        res.fa_displacements, sub.fa_displacements(res.fa_forces_cell), atol=1e-8
+    )
+    # FA nodes sit at λX + u; the history starts at the rigid state and ends at R_cell
+    lam = np.sqrt(1.0 + eps)
+    x = res.atoms.positions[res.fa_indices, :2]
+    ref = cell.arrays["reference"][res.fa_indices, :2]
+    np.testing.assert_allclose(x, lam * ref + res.fa_displacements, atol=1e-12)
+    rigid = cellase.relax(cell, eps, fmax=1e-9)
+    assert res.history[0] == pytest.approx(np.linalg.norm(rigid.fa_forces), rel=1e-6)
+    assert res.history[-1] == pytest.approx(res.R_cell, rel=1e-3, abs=1e-9)
+    # the soft substrate gives way: less force than on glass, the cell contracts
+    assert res.mean_fa_force < rigid.mean_fa_force
+    assert res.contractile_moment > 0
+    # energy transferred: ½ Σ f·u for a linear substrate
+    assert res.strain_energy == pytest.approx(
+        0.5 * np.sum(res.fa_forces_cell * res.fa_displacements), rel=1e-6
+    )
+    counts, edges = res.fa_force_histogram(bins=5)
+    assert counts.sum() == len(res.fa_indices) and edges[-1] == pytest.approx(
+        res.fa_force_magnitudes.max()
+    )
+    # the net force on the cell vanishes: the substrate forces balance too
+    assert np.abs(res.fa_forces_substrate.sum(axis=0)).max() < 1e-6
+
+
+def test_surface_field_of_the_result(layer_runs):
+    res = layer_runs[0.1]
+    pts = res.substrate.positions[:3]
+    u = res.surface_displacement(pts)
+    # at an FA the surface moves with it (patch average vs centre: same order)
+    assert np.allclose(u, res.fa_displacements[:3], rtol=0.5, atol=0.05)
+    full = res.surface_displacement(pts, include_prestretch=True)
+    np.testing.assert_allclose(full - u, (np.sqrt(1.1) - 1) * pts, atol=1e-12)
+
+
+def test_rigid_substrate_is_relax(cell):
+    res = cellase.couple(cell, HalfSpace(E=1e6), 0.1)
+    rigid = cellase.relax(cell, 0.1, fmax=1e-9)
+    assert np.abs(res.fa_displacements).max() < 1e-3
+    np.testing.assert_allclose(
+        res.fa_forces_cell, rigid.fa_forces, atol=1e-3 * np.abs(rigid.fa_forces).max()
+    )
+
+
+def test_soft_substrate_carries_no_force(cell):
+    rigid = cellase.relax(cell, 0.0)
+    res = cellase.couple(cell, HalfSpace(E=1e-3), 0.0, tol=1e-5)
+    assert np.abs(res.fa_forces_cell).max() < 2e-3 * np.abs(rigid.fa_forces).max()
+    assert np.abs(res.fa_displacements).max() > 1.0  # the cell contracts freely
+
+
+def test_lm_agrees_where_it_converges(cell):
+    """Given enough iterations the per-FA LM iteration converges, to the monolithic state.
+
+    It converges linearly (here ~0.95 per iteration): the cross terms it
+    neglects are the substrate's own coupling of FAs ~1 µm apart and the
+    SFs between FAs, whatever the stiffness ratio of cell and substrate.
+    """
+    sub = HalfSpace(E=70.0)
+    mono = cellase.couple(cell, sub, 0.1)
+    lm = cellase.couple(cell, sub, 0.1, method="lm", tol=1e-4, max_iter=400)
+    assert lm.converged, lm.history[-5:]
+    np.testing.assert_allclose(lm.fa_displacements, mono.fa_displacements, atol=1e-5)
+    np.testing.assert_allclose(lm.fa_forces_cell, mono.fa_forces_cell, atol=1e-4)
+    assert lm.history[0] == pytest.approx(mono.history[0], rel=1e-6)
+    assert lm.residual_network < 1e-5
+
+
+def test_lm_reference_behaviour(cell):
+    """On the SPEC substrate LM only reduces R_cell by a factor ~5-10 in 10 iterations."""
+    lm = cellase.couple(cell, Layer(), 0.0, method="lm")
+    assert lm.iterations == 10 and len(lm.history) == 11 and not lm.converged
+    ratio = lm.history[-1] / lm.history[0]
+    assert 0.02 < ratio < 0.5
+    fd = cellase.couple(cell, Layer(), 0.0, method="lm", jacobian="fd", max_iter=2)
+    tan = cellase.couple(cell, Layer(), 0.0, method="lm", max_iter=2)
+    assert fd.history[1] == pytest.approx(tan.history[1], rel=0.05)  # FD ≈ tangent
+    damped = cellase.couple(cell, Layer(), 0.0, method="lm", damping=1.0, max_iter=2)
+    assert damped.damping == 1.0 and damped.history[1] > tan.history[1]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_five_seeds_both_load_cases(seed):
+    cell = cellase.build.endothelial_cell(params=SMALL, seed=seed)
+    out = {}
+    for eps in (0.0, 0.1):
+        res = cellase.couple(cell, Layer(), eps)
+        assert res.converged and res.R_cell < 1e-6
+        out[eps] = res
+    # the stretched substrate loads the cell more (SPEC §4's 10 % case)
+    assert out[0.1].mean_fa_force > out[0.0].mean_fa_force
+
+
+@pytest.mark.parametrize("eps", [0.0, 0.1])
+def test_nonlinear_fe_block(eps):
+    """Neo-Hookean block: outer re-linearisation converges quadratically to R_cell < tol."""
+    cell = cellase.build.endothelial_cell(params=TINY, seed=2)
+    kw = dict(size=80.0, thickness=20.0, h=0.5, growth_distance=1.0)
+    lin = cellase.couple(cell, FEBlock(**kw), eps)
+    nh = cellase.couple(cell, FEBlock(material="neo-hookean", **kw), eps)
+    assert lin.converged and nh.converged
+    assert np.abs(nh.residuals).max() < 1e-6
+    h = nh.history  # measured: 9.9, 0.13, 4.9e-5, 2.7e-9 (0 %)
+    assert nh.iterations <= 5 and nh.extra["inner_newton_steps"] > 0
+    assert h[2] / h[1] < 0.1 * h[1] / h[0]  # faster than linear convergence
+    # the same first-order response: the two materials differ by finite strain only
+    rel = np.linalg.norm(nh.fa_displacements - lin.fa_displacements) / np.linalg.norm(
+        lin.fa_displacements
+    )
+    assert 1e-4 < rel < 0.2
+
+
+def test_errors(cell):
+    with pytest.raises(ParameterError, match="method"):
+        cellase.couple(cell, Layer(), method="gauss-seidel")
+    with pytest.raises(ParameterError, match="tol"):
+        cellase.couple(cell, Layer(), tol=0.0)
+    with pytest.raises(ParameterError, match="substrate must be"):
+        cellase.couple(cell, "layer")
+    with pytest.raises(ParameterError, match="jacobian"):
+        cellase.couple(cell, Layer(), method="lm", jacobian="broyden")
+    with pytest.raises(ParameterError, match="area_strain"):
+        cellase.couple(cell, Layer(), area_strain=-2.0)
+    bound = Layer().bind([[0.0, 0.0]])
+    with pytest.raises(ParameterError, match="bound substrate"):
+        cellase.couple(cell, bound)
+    no_fa = cell.copy()
+    no_fa.arrays["fa"][:] = False
+    with pytest.raises(TopologyError, match="no FA"):
+        cellase.couple(no_fa, Layer())
