@@ -15,7 +15,9 @@ Each substrate is bound once per load case (patches along the rigid-substrate
 FA forces) and shared by the methods, so the times are those of the coupling
 itself. Prints Markdown tables (R_cell, R_cell / R_0, iterations, wall time,
 traction outputs) and writes ``benchmarks/coupling.png`` (R_cell against wall
-time). About 15 min on 2 cores without ``--nh``.
+time). First, on a small cell, the coupled linear and neo-Hookean FE blocks
+side by side (``--nh-small-only``: that table alone, ~20 s). About 15 min on
+2 cores without ``--nh``.
 """
 
 from __future__ import annotations
@@ -35,6 +37,47 @@ from cellase.substrate import FEBlock, HalfSpace, Layer  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
+#: a small cell (~160 nodes, 9 FAs) on which the neo-Hookean coupling is cheap
+#: (the same set as the tests' TINY network)
+SMALL_CELL = {
+    "membrane.polygon": [[0, 0], [22, 0], [24, 14], [9, 21], [-3, 12]],
+    "n_fa_range": [8, 10],
+    "n_ventral_range": [2, 3],
+    "ventral_min_length": 8.0,
+    "n_perinuclear_range": [1, 2],
+    "perinuclear_min_length": 8.0,
+    "semi_major_range": [2.5, 3.0],
+    "semi_minor_range": [1.5, 2.0],
+    "nucleus_clearance": 2.0,
+    "nucleus.n_nuclear_actin": 10,
+}
+
+
+def neo_hookean_small() -> None:
+    """Coupled linear vs neo-Hookean FE block on the small cell, both load cases."""
+    cell = cellase.build.endothelial_cell(params=SMALL_CELL, seed=2)
+    kw = dict(size=80.0, thickness=20.0, h=0.5, growth_distance=1.0)
+    print("## Linear vs neo-Hookean block, coupled (small cell, 9 FAs, 80 × 80 × 20 µm block)\n")
+    print(
+        "| ε_A | outer iterations | NH wall [s] | mean abs(f) linear [nN] | mean abs(f) NH [nN] | "
+        "‖Δu‖ / ‖u_lin‖ | ‖Δf_C‖ / ‖f_C,lin‖ | max abs(u_lin) [µm] | R_cell history (NH) [nN] |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    for eps in (0.0, 0.1):
+        lin = cellase.couple(cell, FEBlock(**kw), eps)
+        nh = cellase.couple(cell, FEBlock(material="neo-hookean", **kw), eps)
+        du = np.linalg.norm(nh.fa_displacements - lin.fa_displacements)
+        df = np.linalg.norm(nh.fa_forces_cell - lin.fa_forces_cell)
+        print(
+            f"| {eps:g} | {nh.iterations} | {nh.wall_time:.1f} | {lin.mean_fa_force:.3f} | "
+            f"{nh.mean_fa_force:.3f} | {du / np.linalg.norm(lin.fa_displacements):.4f} | "
+            f"{df / np.linalg.norm(lin.fa_forces_cell):.4f} | "
+            f"{np.abs(lin.fa_displacements).max():.3f} | "
+            + " → ".join(f"{h:.2g}" for h in nh.history)
+            + " |"
+        )
+    print()
+
 
 def models(nh: bool) -> dict:
     out = {
@@ -53,8 +96,14 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--nh", action="store_true", help="also the neo-Hookean block (slow)")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument(
+        "--nh-small-only", action="store_true", help="only the small-cell neo-Hookean table"
+    )
     ap.add_argument("--plot", default=os.path.join(HERE, "coupling.png"))
     args = ap.parse_args(argv)
+    neo_hookean_small()
+    if args.nh_small_only:
+        return
     cell = cellase.build.endothelial_cell(seed=args.seed)
     n_fa = int(cell.arrays["fa"].sum())
     print(f"# Coupling — endothelial_cell(seed={args.seed}), {len(cell)} nodes, {n_fa} FAs\n")

@@ -72,8 +72,8 @@ grows towards it as h → 0), so the patch stiffness converges slowly and
 from below in h (one FA, along/across: 7.63/8.56 nN/µm at a finest edge of
 0.39 µm, 8.13/9.35 at 0.20, 8.50/9.61 at 0.098; with the node set dilated
 by half an element instead, 9.71, 9.62, 9.01 along — the two rules bracket
-the limit, ≈ 8.7–8.9 along), while the grading converges fast (< 0.5 %
-from g = 3 to 4). Measured tables: ``benchmarks/README.md``.
+the limit, ≈ 8.7–8.9 along), while the grading converges fast (0.5 %
+from g = 2 to 3). Measured tables: ``benchmarks/README.md``.
 
 Neo-Hookean and the pre-stretch
 -------------------------------
