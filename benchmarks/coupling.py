@@ -37,25 +37,20 @@ from cellase.substrate import FEBlock, HalfSpace, Layer  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
-#: a small cell (~160 nodes, 9 FAs) on which the neo-Hookean coupling is cheap
-#: (the same set as the tests' TINY network)
-SMALL_CELL = {
-    "membrane.polygon": [[0, 0], [22, 0], [24, 14], [9, 21], [-3, 12]],
-    "n_fa_range": [8, 10],
-    "n_ventral_range": [2, 3],
-    "ventral_min_length": 8.0,
-    "n_perinuclear_range": [1, 2],
-    "perinuclear_min_length": 8.0,
-    "semi_major_range": [2.5, 3.0],
-    "semi_minor_range": [1.5, 2.0],
-    "nucleus_clearance": 2.0,
-    "nucleus.n_nuclear_actin": 10,
-}
+
+def _small_cell_params() -> dict:
+    """The tests' TINY network (~160 nodes, 9 FAs; one definition, in tests/networks.py)."""
+    import sys
+
+    sys.path.insert(0, os.path.join(HERE, os.pardir, "tests"))
+    from networks import TINY
+
+    return TINY
 
 
 def neo_hookean_small() -> None:
     """Coupled linear vs neo-Hookean FE block on the small cell, both load cases."""
-    cell = cellase.build.endothelial_cell(params=SMALL_CELL, seed=2)
+    cell = cellase.build.endothelial_cell(params=_small_cell_params(), seed=2)
     kw = dict(size=80.0, thickness=20.0, h=0.5, growth_distance=1.0)
     print("## Linear vs neo-Hookean block, coupled (small cell, 9 FAs, 80 × 80 × 20 µm block)\n")
     print(
