@@ -21,7 +21,9 @@ the relaxed network exerts on its FAs, ``cellase.relax(cell, 0.0).fa_forces``):
    strain (Newton on the block under the cell's loads, ``--nh-level``).
 
 Printed as Markdown tables. ``python benchmarks/substrates.py`` takes about
-half an hour on 2 cores and ~10 GB at the finest level; ``--quick`` runs
+half an hour on 2 cores and ~8 GB at the finest level, plus the
+neo-Hookean part (on this cell it fails after ~40 min per load case, see
+``benchmarks/README.md``; ``--no-nh`` skips it); ``--quick`` runs
 the two coarsest FE levels only (~3 min). Finished FE levels are kept in
 ``--cache`` (default ``benchmarks/.substrates_cache``) and reused by a rerun.
 """
@@ -41,6 +43,7 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 import cellase  # noqa: E402
+from cellase.errors import GeometryError  # noqa: E402
 from cellase.substrate import FEBlock, HalfSpace, Layer, analytic  # noqa: E402
 
 #: FE mesh levels (h [µm], growth_distance), coarse to fine; the last is the reference
@@ -136,6 +139,7 @@ def main(argv=None) -> None:
     )
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--nh-level", type=int, default=0, help="index into LEVELS for neo-Hookean")
+    ap.add_argument("--no-nh", action="store_true", help="skip the neo-Hookean comparison")
     args = ap.parse_args(argv)
     cache = None if args.no_cache else args.cache
     levels = LEVELS[:2] if args.quick else LEVELS
@@ -242,6 +246,8 @@ def main(argv=None) -> None:
     kl = Layer().bind([[0.0, 0.0]], [0.0]).stiffness()
     print(f"\nLayer (uniform traction on the ellipse): {kl[0, 0]:.3f} / {kl[1, 1]:.3f} nN/µm.\n")
 
+    if args.no_nh:
+        return
     h, g = levels[args.nh_level]
     lin = fe[(h, g)]
     print(
@@ -257,9 +263,14 @@ def main(argv=None) -> None:
     os.makedirs(os.path.dirname(u_path), exist_ok=True)
     np.save(u_path, lin["u"])
     for eps in (0.0, 0.1):
-        r = cached(
-            cache, f"fe-nh-h{h:g}-g{g:g}-e{eps:g}", fe_level, h, g, "neo-hookean", eps, u_path
-        )
+        t0 = time.perf_counter()
+        try:
+            r = cached(
+                cache, f"fe-nh-h{h:g}-g{g:g}-e{eps:g}", fe_level, h, g, "neo-hookean", eps, u_path
+            )
+        except GeometryError as exc:  # reported, not hidden: the block found no equilibrium
+            print(f"| {eps:g} | failed after {time.perf_counter() - t0:.0f} s: {exc} | | | | | |")
+            continue
         f_nh = -r["forces"]  # force on the substrate, comparable to the loads
         mag = np.linalg.norm(f_nh, axis=1).mean() / np.linalg.norm(loads, axis=1).mean()
         print(

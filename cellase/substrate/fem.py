@@ -98,6 +98,11 @@ with an energy line search; an increment whose tangent turns indefinite is
 halved. The linear material with ε_A ≠ 0 is the same superposition as the
 analytic models (stiffness independent of ε_A).
 
+*Limitation.* On a whole default cell (264 FAs, FA displacements up to
+~2 µm, h = 0.5) the neo-Hookean solve has not converged (residual 0.14 nN
+after 6 halvings, ~40 min); it converges for small cells and loads (max FA
+displacement 0.6 µm in the tests). ``benchmarks/README.md`` has the details.
+
 Sparse solver: CHOLMOD (scikit-sparse) when importable, else SciPy's SuperLU
 with a symmetric (minimum-degree on Aᵀ + A) ordering.
 """
