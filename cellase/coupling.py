@@ -60,7 +60,7 @@ from numpy.typing import ArrayLike, NDArray
 from .calculators import NetworkCalculator
 from .errors import ConvergenceError, ParameterError, TopologyError
 from .optimize import Newton, _factorize, _resolve_solver
-from .relaxation import fa_stretch, prepare, relax
+from .relaxation import fa_stretch, relax
 from .substrate.base import BoundSubstrate, SubstrateModel
 from .substrate.calculator import SubstrateCalculator
 
@@ -414,21 +414,19 @@ def _lm(work, sub, fa, tol, max_iter, damping, jacobian, fd_step):
     u = work.positions[fa, :2] - lam
     history = _Trace()
     its = 0
-    res_net = math.inf
     while True:
-        f_c, res_net = _cell_forces_at(work, fa, lam + u, 0.1 * tol)
+        f_c, _ = _cell_forces_at(work, fa, lam + u, 0.1 * tol)
         r = sub.forces(u) + f_c
         history.append(float(np.linalg.norm(r)))
         if history[-1] < tol or its >= max_iter:
             break
+        # the substrate's per-FA blocks (exact differences for the linear models)
+        ks = sub.stiffness(u).reshape(n, 2, n, 2)
+        jac = -ks[np.arange(n), :, np.arange(n), :]  # (n, 2, 2)
         if jacobian == "tangent":
-            ks = sub.stiffness(u).reshape(n, 2, n, 2)
-            ks_blocks = ks[np.arange(n), :, np.arange(n), :]  # (n, 2, 2)
-            jac = -(ks_blocks + _cell_tangent_blocks(work, fa, "auto"))
+            jac -= _cell_tangent_blocks(work, fa, "auto")
         else:  # per-FA finite differences: each FA alone moved by δ along x, then y
             base = work.get_positions()
-            ks = sub.stiffness(u).reshape(n, 2, n, 2)  # linear models: exact differences
-            jac = -ks[np.arange(n), :, np.arange(n), :]
             for k in range(n):
                 for c in range(2):
                     x = lam + u
@@ -444,7 +442,7 @@ def _lm(work, sub, fa, tol, max_iter, damping, jacobian, fd_step):
         u = u + step[..., 0]
         its += 1
     # leave the network relaxed at the last u
-    return its, history, {"jacobian": jacobian, "network_residual": res_net}
+    return its, history, {"jacobian": jacobian}
 
 
 # -- the entry point ----------------------------------------------------------------------------
@@ -528,6 +526,8 @@ def couple(
         raise ParameterError(f"damping = {damping!r} must be a finite number >= 0")
     if not (fd_step > 0 and math.isfinite(fd_step)):
         raise ParameterError(f"fd_step = {fd_step!r} must be a positive length [µm]")
+    if max_iter is not None and max_iter < 0:
+        raise ParameterError(f"max_iter = {max_iter!r} must be >= 0")
     fa_stretch(area_strain)  # validates
     if "fa" not in cell.arrays or not np.any(cell.arrays["fa"]):
         raise TopologyError("the cell has no FA nodes (atoms.arrays['fa']): nothing to couple")
@@ -535,11 +535,8 @@ def couple(
     # both methods start from the cell relaxed on its FAs at λX (the uncoupled problem)
     rigid = relax(cell, area_strain, fmax=0.1 * tol, raise_on_failure=True)
     sub = _bind(cell, substrate, area_strain, orientations, rigid.fa_forces)
-    work = prepare(cell, area_strain)
-    work.set_constraint()
-    work.set_positions(rigid.atoms.positions)
-    work.set_constraint(FixAtoms(indices=rigid.fa_indices))
-    fa = np.flatnonzero(work.arrays["fa"])
+    work = rigid.atoms.copy()  # prepared, relaxed, FAs held by FixAtoms; no calculator
+    fa = rigid.fa_indices
     if method == "monolithic":
         cap = max_iter if max_iter is not None else (1000 if sub.linear else 20)
         its, history, extra = _monolithic(work, sub, fa, tol, cap, logfile)
@@ -548,8 +545,6 @@ def couple(
         cap = 10 if max_iter is None else max_iter
         its, history, extra = _lm(work, sub, fa, tol, cap, damping, jacobian, fd_step)
         damp = damping
-    if cap < 0:
-        raise ParameterError(f"max_iter = {max_iter!r} must be >= 0")
     res = _result(work, sub, fa, method, area_strain, history, its, t0, tol, damp, **extra)
     if method == "monolithic" and not res.converged and raise_on_failure:
         raise ConvergenceError(

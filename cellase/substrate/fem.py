@@ -716,6 +716,7 @@ class FEBlockSubstrate(BoundSubstrate):
         )
         self._hom = hom.T.ravel()
         h_min = float((p[:, t].max(axis=1) - p[:, t].min(axis=1)).min())
+        self._g: NDArray | None = None  # linear material: the cached compliance
         self._states: dict[bytes, NDArray] = {}
         self._tangents: dict[bytes, tuple[NDArray, float, float]] = {}
         self.newton: NewtonInfo | None = None
@@ -862,7 +863,7 @@ class FEBlockSubstrate(BoundSubstrate):
                     return None, it, res
                 alpha *= 0.5
             r, e = trial, e_new
-        return None, m.max_newton, res
+        raise AssertionError("unreachable: the loop returns at it == max_newton")
 
     def _solve(self, r0: NDArray, target: NDArray, fixed_fa: bool, depth: int = 0) -> NDArray:
         """Equilibrium from the equilibrated state r0 to a new FA displacement or load target.
@@ -957,7 +958,7 @@ class FEBlockSubstrate(BoundSubstrate):
 
     def compliance(self, u: ArrayLike | None = None) -> NDArray[np.float64]:
         """Condensed FA compliance ``K(u)⁻¹`` (2n, 2n) [µm/nN]."""
-        if self._nh is None and getattr(self, "_g", None) is not None:
+        if self._nh is None and self._g is not None:
             return self._g
         g = super().compliance(u)
         if self._nh is None:
@@ -1025,11 +1026,9 @@ class FEBlockSubstrate(BoundSubstrate):
         if self.model.mesh == "octree":
             return self._octree.surface_interpolation(flat)
         xs, ys = self._grid
-        nz = self.p.shape[1] // (len(xs) * len(ys))
         node = np.full((len(xs), len(ys)), -1)
         top = np.flatnonzero(self.p[2] == 0.0)
         node[np.searchsorted(xs, self.p[0, top]), np.searchsorted(ys, self.p[1, top])] = top
-        del nz
         i = np.clip(np.searchsorted(xs, flat[:, 0], side="right") - 1, 0, len(xs) - 2)
         j = np.clip(np.searchsorted(ys, flat[:, 1], side="right") - 1, 0, len(ys) - 2)
         tx = (flat[:, 0] - xs[i]) / (xs[i + 1] - xs[i])
