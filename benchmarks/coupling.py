@@ -16,8 +16,9 @@ FA forces) and shared by the methods, so the times are those of the coupling
 itself. Prints Markdown tables (R_cell, R_cell / R_0, iterations, wall time,
 traction outputs) and writes ``benchmarks/coupling.png`` (R_cell against wall
 time). First, on a small cell, the coupled linear and neo-Hookean FE blocks
-side by side (``--nh-small-only``: that table alone, ~20 s). About 15 min on
-2 cores without ``--nh``.
+side by side (``--nh-small-only``: that table alone, ~20 s); the same for
+the default cell on the SPEC block (h = 0.5, g = 1) with ``--nh-cell-only``
+(that table alone, ~25 min). About 15 min on 2 cores without ``--nh``.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import numpy as np  # noqa: E402
 
 import cellase  # noqa: E402
 from cellase.substrate import FEBlock, HalfSpace, Layer  # noqa: E402
+from cellase.tfm import virtual_tfm  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -48,28 +50,36 @@ def _small_cell_params() -> dict:
     return TINY
 
 
-def neo_hookean_small() -> None:
-    """Coupled linear vs neo-Hookean FE block on the small cell, both load cases."""
-    cell = cellase.build.endothelial_cell(params=_small_cell_params(), seed=2)
-    kw = dict(size=80.0, thickness=20.0, h=0.5, growth_distance=1.0)
-    print("## Linear vs neo-Hookean block, coupled (small cell, 9 FAs, 80 × 80 × 20 µm block)\n")
+def neo_hookean_coupled(cell, title: str, **kw) -> None:
+    """Coupled linear vs neo-Hookean FE block (``FEBlock(**kw)``) for one cell, both load cases."""
+    print(f"## Linear vs neo-Hookean block, coupled ({title})\n")
     print(
-        "| ε_A | outer iterations | NH wall [s] | mean abs(f) linear [nN] | mean abs(f) NH [nN] | "
-        "‖Δu‖ / ‖u_lin‖ | ‖Δf_C‖ / ‖f_C,lin‖ | max abs(u_lin) [µm] | R_cell history (NH) [nN] |"
+        "| ε_A | outer iterations | NH wall [s] | linear wall [s] | mean abs(f) linear [nN] | "
+        "mean abs(f) NH [nN] | ‖Δu‖ / ‖u_lin‖ | ‖Δf_C‖ / ‖f_C,lin‖ | median per-FA abs(Δf_C) / "
+        "abs(f_C) | max abs(u_lin) [µm] | Δε_A direct, linear / NH | "
+        "R_cell history (NH) [nN] |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for eps in (0.0, 0.1):
         lin = cellase.couple(cell, FEBlock(**kw), eps)
         nh = cellase.couple(cell, FEBlock(material="neo-hookean", **kw), eps)
         du = np.linalg.norm(nh.fa_displacements - lin.fa_displacements)
         df = np.linalg.norm(nh.fa_forces_cell - lin.fa_forces_cell)
+        per_fa = np.linalg.norm(nh.fa_forces_cell - lin.fa_forces_cell, axis=1) / np.linalg.norm(
+            lin.fa_forces_cell, axis=1
+        )
+        # the TFM measure from the exact surface fields (no images)
+        d_lin, d_nh = (
+            virtual_tfm(r, images=False, traction=False).delta_eps_A_direct for r in (lin, nh)
+        )
         print(
-            f"| {eps:g} | {nh.iterations} | {nh.wall_time:.1f} | {lin.mean_fa_force:.3f} | "
-            f"{nh.mean_fa_force:.3f} | {du / np.linalg.norm(lin.fa_displacements):.4f} | "
-            f"{df / np.linalg.norm(lin.fa_forces_cell):.4f} | "
-            f"{np.abs(lin.fa_displacements).max():.3f} | "
-            + " → ".join(f"{h:.2g}" for h in nh.history)
-            + " |"
+            f"| {eps:g} | {nh.iterations} | {nh.wall_time:.1f} | {lin.wall_time:.1f} | "
+            f"{lin.mean_fa_force:.3f} | {nh.mean_fa_force:.3f} | "
+            f"{du / np.linalg.norm(lin.fa_displacements):.4f} | "
+            f"{df / np.linalg.norm(lin.fa_forces_cell):.4f} | {np.median(per_fa):.4f} | "
+            f"{np.linalg.norm(lin.fa_displacements, axis=1).max():.3f} | "
+            f"{d_lin:.4f} / {d_nh:.4f} | " + " → ".join(f"{h:.2g}" for h in nh.history) + " |",
+            flush=True,
         )
     print()
 
@@ -95,8 +105,22 @@ def main(argv=None) -> None:
         "--nh-small-only", action="store_true", help="only the small-cell neo-Hookean table"
     )
     ap.add_argument("--plot", default=os.path.join(HERE, "coupling.png"))
+    ap.add_argument(
+        "--nh-cell-only", action="store_true",
+        help="only the default cell's neo-Hookean table (SPEC block, h = 0.5, g = 1; ~25 min)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
-    neo_hookean_small()
+    if args.nh_cell_only:
+        cell = cellase.build.endothelial_cell(seed=args.seed)
+        n_fa = int(cell.arrays["fa"].sum())
+        title = f"endothelial_cell(seed={args.seed}), {n_fa} FAs, SPEC block, h = 0.5, g = 1"
+        neo_hookean_coupled(cell, title, h=0.5, growth_distance=1.0)
+        return
+    small = cellase.build.endothelial_cell(params=_small_cell_params(), seed=2)
+    neo_hookean_coupled(
+        small, "small cell, 9 FAs, 80 × 80 × 20 µm block",
+        size=80.0, thickness=20.0, h=0.5, growth_distance=1.0,
+    )  # fmt: skip
     if args.nh_small_only:
         return
     cell = cellase.build.endothelial_cell(seed=args.seed)

@@ -18,12 +18,14 @@ the relaxed network exerts on its FAs, ``cellase.relax(cell, 0.0).fa_forces``):
    whole FA set, each level's FA displacements and the FA forces it needs
    to hold the finest level's displacements, against the finest level.
 4. **Linear vs neo-Hookean** at the cell's load level, 0 % and 10 % area
-   strain (Newton on the block under the cell's loads, ``--nh-level``).
+   strain (``--nh-level``): the neo-Hookean forces at the linear block's FA
+   displacements (displacement control) and its FA displacements under the
+   cell's loads (load control), with Newton's cost and the peak memory.
 
 Printed as Markdown tables. ``python benchmarks/substrates.py`` takes about
 half an hour on 2 cores and ~8 GB at the finest level, plus the
-neo-Hookean part (on this cell it fails after ~40 min per load case, see
-``benchmarks/README.md``; ``--no-nh`` skips it); ``--quick`` runs
+neo-Hookean part (two solves per load case, tens of minutes each at h = 0.5,
+g = 1; ``--no-nh`` skips it); ``--quick`` runs
 the two coarsest FE levels only (~3 min). Finished FE levels are kept in
 ``--cache`` (default ``benchmarks/.substrates_cache``) and reused by a rerun.
 """
@@ -31,6 +33,7 @@ the two coarsest FE levels only (~3 min). Finished FE levels are kept in
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 
 os.environ["OPENBLAS_NUM_THREADS"] = "1"  # modest CPU use; timings of one core
@@ -51,6 +54,8 @@ LEVELS = [(0.5, 1.0), (0.5, 2.0), (0.25, 1.0), (0.25, 1.5)]
 #: single-FA convergence grid
 SINGLE_H = [0.5, 0.25, 0.125]
 SINGLE_G = [1.0, 2.0, 3.0]
+#: an FA whose centre is within this of a folded top face [µm] is "at a fold"
+FOLD_RADIUS = 2.0
 
 
 def timed(fn, *args, **kwargs):
@@ -74,25 +79,41 @@ def peak_gb() -> float:
 
 
 def fe_level(
-    h: float, g: float, material: str = "linear", area_strain: float = 0.0, u_from=None
+    h: float,
+    g: float,
+    material: str = "linear",
+    area_strain: float = 0.0,
+    u_from=None,
+    verbose: int = 0,
 ) -> dict:
     """One FE level, in a fresh process: build, FA displacements, 512² field, peak memory."""
+    if verbose:  # the neo-Hookean load increments (and, -vv, every Newton iteration)
+        level = logging.DEBUG if verbose > 1 else logging.INFO
+        logging.basicConfig(format="%(asctime)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+        logging.getLogger("cellase.substrate.fem").setLevel(level)
     fa, loads, grid, _, _ = setup()
     base = peak_gb()
     model = FEBlock(h=h, growth_distance=g, material=material)
     sub, t_build = timed(model.bind, fa, loads, area_strain)
-    newton = forces = None
+    newton = forces = u_nh = newton_loads = t_loads = None
     if material == "linear":
         u, t_u = timed(sub.fa_displacements, loads)
-    else:  # displacement control at the linear block's FA displacements (robust, cheaper)
+    else:  # displacement control at the linear block's FA displacements
         u = np.load(u_from)
         forces, t_u = timed(sub.forces, u)
         newton = sub.newton
     field, t_field = timed(sub.surface_displacement, grid, u=u)
+    folds = None
+    if material != "linear":  # and load control: the FA displacements under the cell's loads
+        folds = [sub.surface_folds(u)]
+        u_nh, t_loads = timed(sub.fa_displacements, loads)
+        newton_loads = sub.newton
+        folds.append(sub.surface_folds(u_nh))
     out = dict(
         h=h, g=g, material=material, area_strain=area_strain, info=sub.info,
         t_build=t_build, t_u=t_u, t_field=t_field, u=u, field=field,
         rss_gb=peak_gb(), rss_setup_gb=base, newton=newton, forces=forces,
+        u_nh=u_nh, newton_loads=newton_loads, t_loads=t_loads, folds=folds,
     )  # fmt: skip
     if material == "linear":
         out["k"] = sub.stiffness()
@@ -140,6 +161,10 @@ def main(argv=None) -> None:
     ap.add_argument("--no-cache", action="store_true")
     ap.add_argument("--nh-level", type=int, default=0, help="index into LEVELS for neo-Hookean")
     ap.add_argument("--no-nh", action="store_true", help="skip the neo-Hookean comparison")
+    ap.add_argument(
+        "-v", "--verbose", action="count", default=0,
+        help="log the neo-Hookean load increments to stderr (-vv: every Newton iteration)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
     cache = None if args.no_cache else args.cache
     levels = LEVELS[:2] if args.quick else LEVELS
@@ -252,13 +277,20 @@ def main(argv=None) -> None:
     lin = fe[(h, g)]
     print(
         f"## Linear vs neo-Hookean at the cell's load level (FE level h = {h:g}, g = {g:g})\n\n"
-        "The FAs displaced as the linear block displaces them under the cell's loads, "
-        "u_lin = G f; the neo-Hookean block's forces at u_lin against the loads f "
-        "(displacement control: the robust and cheaper way to compare).\n"
+        "Displacement control: the FAs displaced as the linear block displaces them under the "
+        "cell's loads, u_lin = G f; the neo-Hookean block's forces f_NH at u_lin against the "
+        "loads f. Load control: the neo-Hookean block's FA displacements u_NH under the loads "
+        "f, against u_lin. Newton iterations are global ones (each a factorisation of the "
+        "block's tangent), over all load increments; local = the local relaxations of "
+        "snap-throughs at the patch rims (solves / iterations); folded top faces = faces of "
+        "the top surface that the solution turns over (creases ahead of strongly displaced "
+        "patches; no self-contact is modelled).\n"
     )
-    print("| ε_A | Newton iterations (increments) | solve [s] | ‖f_NH − f‖ / ‖f‖ | "
-          "max abs(f_NH − f) [nN] | max abs(f) [nN] | mean abs(f_NH) / mean abs(f) |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|")
+    print("| ε_A | control | Newton iterations | increments (failed) | local | solve [s] | "
+          "relative difference, all FAs | relative difference, FAs away from folds | "
+          "median per-FA difference | mean abs NH / mean abs linear, away from folds | "
+          "folded top faces | FAs at folds | peak memory [GB] |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     u_path = os.path.join(cache or ".", f"u-lin-h{h:g}-g{g:g}.npy")
     os.makedirs(os.path.dirname(u_path), exist_ok=True)
     np.save(u_path, lin["u"])
@@ -266,18 +298,32 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         try:
             r = cached(
-                cache, f"fe-nh-h{h:g}-g{g:g}-e{eps:g}", fe_level, h, g, "neo-hookean", eps, u_path
-            )
+                cache, f"fe-nh-h{h:g}-g{g:g}-e{eps:g}", fe_level, h, g, "neo-hookean", eps,
+                u_path, args.verbose,
+            )  # fmt: skip
         except GeometryError as exc:  # reported, not hidden: the block found no equilibrium
-            print(f"| {eps:g} | failed after {time.perf_counter() - t0:.0f} s: {exc} | | | | | |")
+            t_fail = time.perf_counter() - t0
+            print(f"| {eps:g} | | failed after {t_fail:.0f} s: {exc} |" + " |" * 10)
             continue
         f_nh = -r["forces"]  # force on the substrate, comparable to the loads
-        mag = np.linalg.norm(f_nh, axis=1).mean() / np.linalg.norm(loads, axis=1).mean()
-        print(
-            f"| {eps:g} | {r['newton'].iterations} ({r['newton'].increments}) | {r['t_u']:.0f} | "
-            f"{rel(f_nh, loads):.4f} | {np.abs(f_nh - loads).max():.3f} | "
-            f"{np.abs(loads).max():.3f} | {mag:.4f} |"
-        )
+        cases = [
+            ("u = u_lin: f_NH vs f [nN]", r["newton"], r["t_u"], f_nh, loads),
+            ("loads f: u_NH vs u_lin [µm]", r["newton_loads"], r["t_loads"], r["u_nh"], lin["u"]),
+        ]
+        for (name, nw, t_solve, a, b), where in zip(cases, r["folds"], strict=True):
+            # the FAs next to a fold carry the missing self-contact: the others apart
+            gap = np.linalg.norm(where[:, None, :] - fa[None, :, :], axis=-1).min(
+                axis=0, initial=np.inf
+            )
+            far = gap > FOLD_RADIUS
+            per_fa = np.linalg.norm(a - b, axis=1) / np.linalg.norm(b, axis=1)
+            mag = np.linalg.norm(a[far], axis=1).mean() / np.linalg.norm(b[far], axis=1).mean()
+            print(
+                f"| {eps:g} | {name} | {nw.iterations} | {nw.increments} ({nw.failed_increments}) "
+                f"| {nw.local_solves} / {nw.local_iterations} | {t_solve:.0f} | {rel(a, b):.4f} | "
+                f"{rel(a[far], b[far]):.4f} | {np.median(per_fa):.4f} | {mag:.4f} | "
+                f"{nw.folded_faces} | {(~far).sum()} | {r['rss_gb']:.1f} |"
+            )
 
 
 if __name__ == "__main__":

@@ -280,6 +280,41 @@ def test_neohookean_prestretch():
     assert np.allclose(lin.stiffness(), k0, rtol=1e-9)  # linear: superposition
 
 
+def test_neohookean_rim_crease_converges():
+    """Two close FAs moved ~2 µm: the surface ahead of the patches creases; Newton gets there.
+
+    FAs 76 and 77 of ``endothelial_cell(seed=1)`` (0.26 µm apart, patches
+    of 5 and 8 nodes) on the SPEC block (h = 0.5, g = 1, 1982 unknowns) at the
+    linear block's FA displacements for the whole cell. Between 73.6 and
+    74.0 % of the load a free surface node in front of the patches snaps
+    0.55 µm down (a crease); the global Newton iteration needed > 30
+    iterations for that increment however small, and the former solver gave
+    up after halving it 6 times (GeometryError, residual 0.08 nN). With the
+    local relaxation of the crease (nonlinear elimination) it converges in
+    ~35 iterations over 3 increments.
+    """
+    kw = dict(h=0.5, growth_distance=1.0, center=(0.0, 0.0))
+    pos, angles = [[-25.631, 40.320], [-25.644, 40.061]], [-1.121, -0.952]
+    u = np.array([[1.009, -1.707], [1.086, -1.686]])
+    nh = FEBlock(material="neo-hookean", **kw).bind(pos, angles)
+    f = nh.forces(u)
+    assert nh.newton.residual < nh.model.newton_tol
+    assert nh.newton.local_solves > 0 and nh.newton.iterations < 80
+    assert nh.newton.folded_faces > 0  # the crease: the surface overhangs itself
+    folds = nh.surface_folds(u)
+    assert len(folds) == nh.newton.folded_faces
+    assert np.linalg.norm(folds - [-25.6, 40.2], axis=1).max() < 3.0  # at the patches
+    assert np.all(np.linalg.eigvalsh(nh.stiffness(u)) > 0)  # a stable equilibrium
+    # forces = −dE/du on the (post-crease) branch
+    du, eps = np.array([[0.0, 0.0], [1.0, 0.0]]), 1e-4
+    de = (nh.energy(u + eps * du) - nh.energy(u - eps * du)) / (2 * eps)
+    assert -de == pytest.approx(f[1, 0], rel=1e-5)
+    # finite strain: 15-19 % softer than the linear block at these displacements
+    f_lin = FEBlock(**kw).bind(pos, angles).forces(u)
+    ratio = np.linalg.norm(f, axis=1) / np.linalg.norm(f_lin, axis=1)
+    assert np.all((ratio > 0.75) & (ratio < 0.9))
+
+
 def test_small_strain_block_matches_layer():
     """The linear FE block (full SPEC size) against the Layer of the same thickness.
 

@@ -151,8 +151,7 @@ def test_cov_draw_is_reproducible_and_case_independent():
 def _same(a: list[dict], b: list[dict]) -> bool:
     """Rows equal, NaN equal to NaN."""
     return len(a) == len(b) and all(
-        x.keys() == y.keys()
-        and all(x[k] == y[k] or (x[k] != x[k] and y[k] != y[k]) for k in x)
+        x.keys() == y.keys() and all(x[k] == y[k] or (x[k] != x[k] and y[k] != y[k]) for k in x)
         for x, y in zip(a, b, strict=True)
     )
 

@@ -91,17 +91,63 @@ interior of a 100 µm layer unstretched) and it is the exact equilibrium of the
 cell-free block, which the Newton solve confirms at bind (ε_A = 0.1000 at
 the surface far from the cell, tested). FA patches take the pre-stretch with
 the block and then move rigidly by u; u is measured from ``λ X``, as in
-:mod:`cellase.substrate.base`. Each state (FA displacements u, or loads)
-is a Newton solve from the nearest cached state: a tangent predictor for the
-increment (the interior's linear response to the moved patches), then Newton
-with an energy line search; an increment whose tangent turns indefinite is
-halved. The linear material with ε_A ≠ 0 is the same superposition as the
-analytic models (stiffness independent of ε_A).
+:mod:`cellase.substrate.base`. The linear material with ε_A ≠ 0 is the
+same superposition as the analytic models (stiffness independent of ε_A).
 
-*Limitation.* On a whole default cell (264 FAs, FA displacements up to
-~2 µm, h = 0.5) the neo-Hookean solve has not converged (residual 0.14 nN
-after 6 halvings, ~40 min); it converges for small cells and loads (max FA
-displacement 0.6 µm in the tests). ``benchmarks/README.md`` has the details.
+The nonlinear solve
+-------------------
+Each state (FA displacements u, or loads) is reached from the nearest cached
+equilibrium by adaptive load stepping (:meth:`FEBlockSubstrate._solve`):
+each increment is a tangent predictor (the interior's linear response to the
+moved patches, or the first full Newton step under the added load) and a
+Newton correction; an increment that fails (a predictor that inverts an
+element, or no convergence within ``max_newton`` iterations) is halved and
+restarted from the last converged state, an easy one (≤ ``max_newton`` / 3
+iterations) doubles the next. Newton (:func:`_minimise`) minimises Π: the
+tangent, Levenberg-shifted where it is indefinite, a cap of one element edge
+on any nodal move per iteration, Armijo backtracking on Π (an inverted
+element has Π = ∞).
+
+*Creases at the patch rims, and why Newton needs help there.* A patch moved
+by about its own width (≳ 1 µm) compresses the free surface ahead of its rim
+far beyond the strain at which a neo-Hookean surface creases (≈ 35 %
+compression; Hong, Zhao & Suo 2009, Appl. Phys. Lett. 95, 111901): the
+surface folds. On the mesh this is a snap-through between two nearby load
+levels. E.g. FAs 76 and 77 of the default cell (0.26 µm apart, moved ~2 µm,
+``tests/test_fem.py``): between 73.6 and 74.0 % of the load a free surface
+node ahead of the patches drops by 0.55 µm (more than an element edge),
+where neighbouring load levels move it by < 0.02 µm, and the top faces there
+turn over. No element inverts (J ≥ 0.29), and the step cap and the shift
+are rarely active; but along the fold the quadratic model of Π holds for
+only 0.01–0.05 µm, so the global Newton iteration needs ~45 iterations (each
+a factorisation of the whole block) to cross it, however small the
+increment: with ``max_newton = 30`` halving the increment could not help,
+and on the whole default cell the former solver (the same Newton iteration,
+increments halved at most 6 times) gave up after ~40 min. A
+ratio-controlled Levenberg–Marquardt trust region needs as many (49
+iterations, 73 factorisations). The remedy here is *nonlinear elimination*
+(Cai & Li 2011, SIAM J. Sci. Comput. 33, 746): after a poor global step
+(shortened by the step cap or the line search, or off the quadratic model by
+> 50 %), the unknowns within three element edges of the largest residuals
+are relaxed with the rest of the block held (:class:`_LocalRegions`: the same
+Newton iteration on a few hundred unknowns, milliseconds per iteration),
+which only lowers Π; the global iteration then converges quadratically (13
+global iterations for that crease instead of 44). On the whole default cell
+at h = 0.5 (119k DOFs) a solve to the rigid-substrate loads or to the
+linear block's FA displacements takes 25–109 global iterations and 6–29 min;
+a coupled relaxation (smaller loads) 3 outer iterations and 7–8.5 min
+(``benchmarks/README.md``). CHOLMOD's symbolic analysis of the tangent
+(a quarter of a factorisation) is reused across iterations. Set the logger
+``cellase.substrate.fem`` to ``INFO`` (increments) or ``DEBUG`` (iterations)
+to follow a solve.
+
+*Limits.* The crease is resolved at the element scale, and there is no
+self-contact: on a folded face the surface overhangs itself (seen from
+above) and may overlap itself (:attr:`NewtonInfo.folded_faces`,
+:meth:`FEBlockSubstrate.surface_folds`). The same happens between two FAs
+whose patches abut (centres ≲ 1 µm apart) and move relative to each other by
+more than an element edge. The forces of the FAs at folds carry that model
+error; the far field does not.
 
 Sparse solver: CHOLMOD (scikit-sparse) when importable, else SciPy's SuperLU
 with a symmetric (minimum-degree on Aᵀ + A) ordering.
@@ -109,8 +155,10 @@ with a symmetric (minimum-degree on Aᵀ + A) ordering.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,10 +180,13 @@ from .neohookean import homogeneous_stretch
 
 __all__ = ["FEBlock", "FEBlockSubstrate", "MeshInfo", "NewtonInfo", "graded_coordinates"]
 
+_log = logging.getLogger(__name__)
+
 try:  # optional: much faster and leaner than SuperLU on the block
+    from sksparse.cholmod import analyze as _cholmod_analyze
     from sksparse.cholmod import cholesky as _cholmod_cholesky
 except ImportError:  # pragma: no cover - depends on the environment
-    _cholmod_cholesky = None
+    _cholmod_cholesky = _cholmod_analyze = None
 
 
 # -- 1D graded coordinates ---------------------------------------------------------------
@@ -308,10 +359,14 @@ class _SPDSolver:
 
     CHOLMOD detects a matrix that is not positive definite
     (:class:`_NotPositiveDefinite`); SuperLU does not, so nonlinear callers
-    also check that a Newton step is a descent direction.
+    also check that a Newton step is a descent direction. ``symbolic``: a
+    dict in which CHOLMOD's symbolic analysis (fill-reducing ordering,
+    elimination tree; a quarter of a factorisation of the block's tangent) is
+    kept per sparsity pattern and reused (Newton factorises the same pattern
+    every iteration).
     """
 
-    def __init__(self, a: sp.spmatrix, backend: str = "auto"):
+    def __init__(self, a: sp.spmatrix, backend: str = "auto", symbolic: dict | None = None):
         if backend not in ("auto", "cholmod", "superlu"):
             raise ParameterError(f"solver = {backend!r}; expected 'auto', 'cholmod' or 'superlu'")
         if backend == "cholmod" and _cholmod_cholesky is None:
@@ -321,7 +376,16 @@ class _SPDSolver:
         if use_cholmod:
             self.backend = "cholmod"
             try:
-                self._f = _cholmod_cholesky(a)
+                if symbolic is None:
+                    self._f = _cholmod_cholesky(a)
+                else:
+                    a = a.sorted_indices()  # one canonical pattern per sparsity structure
+                    key = (a.shape, a.nnz, hash(a.indptr.tobytes()), hash(a.indices.tobytes()))
+                    if key not in symbolic:
+                        if len(symbolic) >= 4:
+                            symbolic.pop(next(iter(symbolic)))
+                        symbolic[key] = _cholmod_analyze(a)
+                    self._f = symbolic[key].cholesky(a)
             except Exception as exc:  # CholmodNotPositiveDefiniteError
                 if "positive definite" in str(exc):
                     raise _NotPositiveDefinite(str(exc)) from None
@@ -342,7 +406,7 @@ class _SPDSolver:
 
 
 def _shifted_solve(
-    a: sp.csc_matrix, g: NDArray, backend: str, start: float = 0.0
+    a: sp.csc_matrix, g: NDArray, backend: str, start: float = 0.0, symbolic: dict | None = None
 ) -> tuple[NDArray, float]:
     """The Newton step ``−(A + σ D) ⁻¹ g`` and σ, with σ = 0 if A is positive definite.
 
@@ -362,7 +426,7 @@ def _shifted_solve(
     for sigma in ladder[first:]:
         mat = a if sigma == 0.0 else (a + sigma * diag).tocsc()
         try:
-            solver = _SPDSolver(mat, backend)
+            solver = _SPDSolver(mat, backend, symbolic)
         except _NotPositiveDefinite:
             continue
         x = solver.solve(g)
@@ -370,6 +434,208 @@ def _shifted_solve(
         if float(g @ x) > 0.0:
             return -x, sigma
     return np.zeros_like(g), 1.0
+
+
+# -- Newton minimisation with local nonlinear elimination ---------------------------------
+
+
+@dataclass
+class _Minimisation:
+    """An energy minimisation in unknowns z: the whole block's or one local region's.
+
+    ``energy(z)`` is ``inf`` where an element inverts; ``gradient`` and
+    ``hessian`` may raise :class:`GeometryError` there. ``move(s)`` is the
+    largest nodal displacement [µm] that a step s of the unknowns causes.
+    ``noise`` is the round-off of ``energy`` [nN·µm].
+    """
+
+    energy: Callable[[NDArray], float]
+    gradient: Callable[[NDArray], NDArray]
+    hessian: Callable[[NDArray], sp.spmatrix]
+    move: Callable[[NDArray], float]
+    noise: float
+
+
+@dataclass
+class _Outcome:
+    """The end of a :func:`_minimise` run: converged (``failure`` None) or why not."""
+
+    z: NDArray  #: the last accepted iterate (its energy never exceeds the start's)
+    energy: float
+    gradient: NDArray | None  #: at z (None if it could not be evaluated)
+    iterations: int
+    residual: float
+    failure: str | None
+
+
+def _minimise(
+    prob: _Minimisation,
+    z: NDArray,
+    *,
+    tol: float,
+    max_iter: int,
+    max_step: float,
+    backend: str,
+    relax: Callable[[NDArray, NDArray, float], tuple[NDArray, float]] | None = None,
+    symbolic: dict | None = None,
+    label: str = "newton",
+) -> _Outcome:
+    """Newton's method on ``prob``: shifted tangent, step cap, Armijo backtracking.
+
+    Each iteration solves with the tangent (Levenberg-shifted where it is
+    indefinite, :func:`_shifted_solve`), caps the step so that no node moves
+    more than ``max_step`` [µm], and backtracks on the energy (an inverted
+    element has infinite energy, so a step never inverts one). Where the
+    energy change is at round-off (``prob.noise``) a step that lowers the
+    force norm is accepted instead. Converged when every gradient component is
+    below ``tol``.
+
+    Past ``max_iter`` iterations it goes on only while each iteration cuts
+    the residual tenfold (an iteration that is converging quadratically is
+    not thrown away), up to ``2 max_iter``.
+
+    ``relax(z, g, res) -> (z, energy)`` runs after a *poor* step (one that
+    the step cap or the backtracking shortened, or whose energy change was
+    off the quadratic model's by more than 50 %): the block's nonlinear
+    elimination of local snap-throughs. It must not raise the energy.
+    Each iteration is logged (``logging.DEBUG``, logger ``cellase.substrate.fem``).
+    """
+    e = prob.energy(z)
+    res, g, poor, sigma = math.inf, None, False, 0.0
+    history: list[float] = []
+    for it in range(2 * max_iter + 1):
+        try:
+            g = prob.gradient(z)
+        except GeometryError:
+            return _Outcome(z, e, None, it, res, "an element is inverted at the start")
+        res = float(np.abs(g).max()) if g.size else 0.0
+        if poor and relax is not None and res >= tol:
+            z, e = relax(z, g, res)
+            g = prob.gradient(z)
+            res = float(np.abs(g).max())
+        if res < tol:
+            return _Outcome(z, e, g, it, res, None)
+        history.append(res)
+        # past max_iter only while converging fast (each iteration cuts the residual tenfold)
+        if it >= max_iter and (it == 2 * max_iter or not res < 0.1 * history[-2]):
+            return _Outcome(z, e, g, it, res, f"not converged in {max_iter} iterations")
+        try:
+            hess = prob.hessian(z)
+        except GeometryError:
+            return _Outcome(z, e, g, it, res, "an element is inverted")
+        step, sigma = _shifted_solve(hess, g, backend, sigma, symbolic)
+        slope = float(g @ step)
+        if not slope < 0.0:  # no descent direction even with the largest shift
+            return _Outcome(z, e, g, it, res, "no descent direction")
+        largest = prob.move(step)
+        alpha = min(1.0, max_step / largest) if largest > 0.0 else 1.0
+        g_norm = float(np.linalg.norm(g))
+        while True:  # backtracking on the energy (inversion -> inf -> shorter step)
+            trial = z + alpha * step
+            e_new = prob.energy(trial)
+            if e_new <= e + 1e-4 * alpha * slope:
+                break
+            if abs(e_new - e) <= prob.noise:  # round-off: the force norm decides
+                try:
+                    g_new = prob.gradient(trial)
+                except GeometryError:
+                    g_new = None
+                if g_new is not None and np.linalg.norm(g_new) < g_norm:
+                    break
+            if alpha < 1e-8:
+                return _Outcome(z, e, g, it, res, "the line search found no lower energy")
+            alpha *= 0.5
+        predicted = -(alpha * slope + 0.5 * alpha**2 * float(step @ (hess @ step)))
+        off_model = predicted > 100.0 * prob.noise and abs((e - e_new) / predicted - 1.0) > 0.5
+        poor = alpha < 1.0 or off_model
+        _log.debug(
+            "%s %d: residual %.3e nN, energy %.10g nN·µm, step %.3g µm (alpha %.3g), "
+            "shift %.0e, actual/predicted decrease %.3g",
+            label, it, res, e_new, alpha * largest, alpha, sigma,
+            (e - e_new) / predicted if predicted > 0 else math.nan,
+        )  # fmt: skip
+        z, e = trial, e_new
+    raise AssertionError("unreachable: the loop returns by it == 2 max_iter")
+
+
+class _LocalRegions:
+    """Interior unknowns near the largest residuals, and local minimisations over them.
+
+    The nonlinear elimination of the neo-Hookean block's Newton solve: at a
+    patch rim that a large FA displacement compresses, the free surface
+    folds (a crease; it snaps through between neighbouring load levels).
+    The global Newton iteration then crawls, each step valid only over a few
+    nm of the fold, and each costing a factorisation of the whole block.
+    Here, the unknowns within ``radius`` of those whose residual is at least
+    ``frac`` of the largest are relaxed with the rest of the block held
+    fixed, by the same Newton iteration on the few elements they touch
+    (milliseconds per iteration); the energy only decreases.
+    """
+
+    def __init__(self, sub: FEBlockSubstrate, radius: float, frac: float = 0.1):
+        from scipy.spatial import cKDTree
+
+        self.sub = sub
+        self.radius, self.frac = float(radius), float(frac)
+        n_i = sub._n_i
+        self.prol = sub._prol[:, :n_i].tocsc()
+        self.xyz = sub.p[:, sub._free_node].T  # (n_i, 3): the node of each interior unknown
+        self.tree = cKDTree(self.xyz)
+        nn, ne = sub.p.shape[1], sub.t.shape[1]
+        self.node_elements = sp.csr_matrix(
+            (np.ones(8 * ne), (sub.t.T.ravel(), np.repeat(np.arange(ne), 8))), shape=(nn, ne)
+        )
+        self.solves = 0
+        self.iterations = 0
+
+    def region(self, g_interior: NDArray) -> NDArray[np.int64]:
+        """Interior unknowns within ``radius`` of those with ``|g| ≥ frac · max |g|``."""
+        top = float(np.abs(g_interior).max())
+        hot = np.flatnonzero(np.abs(g_interior) >= self.frac * top)
+        centres = np.unique(self.xyz[hot], axis=0)
+        near = self.tree.query_ball_point(centres, self.radius)
+        return np.unique(np.concatenate([np.asarray(k, dtype=np.int64) for k in near]))
+
+    def relax(self, r: NDArray, dofs: NDArray, tol: float, max_iter: int) -> NDArray:
+        """r with its interior unknowns ``dofs`` minimised, every other unknown held."""
+        from .neohookean import NeoHookeanBoxes
+
+        sub, nh = self.sub, self.sub._nh
+        pl = self.prol[:, dofs]
+        plt = pl.T.tocsr()
+        nodes = np.unique(pl.indices // 3)
+        elements = np.unique(self.node_elements[nodes].indices)
+        local = NeoHookeanBoxes(sub.p, sub.t[:, elements], nh.c10, nh.d1)
+        x0 = sub._full(r)
+        z0 = r[dofs]
+        # round-off of the local energy: that of the block's share of it, or ~1e-13 of it
+        noise = sub._energy_noise * float(local._vol.sum()) / sub._volume
+        noise += 1e-13 * abs(local.energy(x0))
+
+        def field(z):
+            return x0 + pl @ (z - z0)
+
+        prob = _Minimisation(
+            energy=lambda z: local.energy(field(z)),
+            gradient=lambda z: plt @ local.gradient(field(z)),
+            hessian=lambda z: (plt @ local.hessian(field(z)) @ pl).tocsc(),
+            move=lambda s: float(np.abs(pl @ s).max()),
+            noise=noise,
+        )
+        out = _minimise(
+            prob, z0, tol=tol, max_iter=max_iter, max_step=sub._max_step,
+            backend=sub.model.solver, label="  local",
+        )  # fmt: skip
+        _log.debug(
+            "  local: %d unknowns, %d elements, %d iterations, residual %.3e nN%s",
+            len(dofs), len(elements), out.iterations, out.residual,
+            "" if out.failure is None else f" ({out.failure})",
+        )  # fmt: skip
+        self.solves += 1
+        self.iterations += out.iterations
+        r = r.copy()
+        r[dofs] = out.z  # converged or not, never above the start's energy
+        return r
 
 
 # -- the model ---------------------------------------------------------------------------
@@ -400,7 +666,13 @@ class NewtonInfo:
     residual: float  #: max |∂Π/∂r| over the unknowns at the end [nN]
     energy: float  #: Π − Π(pre-stretched) [nN·µm]
     wall_time: float  #: seconds
-    increments: int = 1  #: load increments (> 1 when an increment had to be halved)
+    increments: int = 1  #: converged load increments
+    failed_increments: int = 0  #: increments that failed and were halved
+    local_solves: int = 0  #: local relaxations (nonlinear elimination) run
+    local_iterations: int = 0  #: Newton iterations of those, all together
+    #: top-surface faces folded over (a corner's in-plane area ≤ 0: the surface overhangs
+    #: itself, as in a crease; no self-contact is modelled, so it may overlap itself there)
+    folded_faces: int = 0
 
 
 class FEBlock(SubstrateModel):
@@ -452,7 +724,9 @@ class FEBlock(SubstrateModel):
         Neo-Hookean: converged when every residual force component is below
         this [nN] (default 1e-8).
     max_newton : int
-        Neo-Hookean: most Newton iterations per solve (default 30).
+        Neo-Hookean: most Newton iterations per load increment (default 30;
+        more, up to twice, only while each cuts the residual tenfold); an
+        increment that needs more is halved (down to 2⁻¹⁰ of the path).
 
     Notes
     -----
@@ -716,10 +990,14 @@ class FEBlockSubstrate(BoundSubstrate):
         )
         self._hom = hom.T.ravel()
         h_min = float((p[:, t].max(axis=1) - p[:, t].min(axis=1)).min())
+        # the top faces, corners anticlockwise seen from above (local nodes 3, 6, 7, 5)
+        self._top_faces = t[[3, 6, 7, 5]][:, np.flatnonzero(p[2, t].max(axis=0) == 0.0)]
         self._g: NDArray | None = None  # linear material: the cached compliance
         self._states: dict[bytes, NDArray] = {}
         self._tangents: dict[bytes, tuple[NDArray, float, float]] = {}
         self.newton: NewtonInfo | None = None
+        # neo-Hookean: CHOLMOD's analyses of the tangent's patterns, reused by every Newton step
+        self._symbolic: dict | None = None if m.material == "linear" else {}
         if m.material == "linear":
             kfull = _assemble(p, t, m.mu, m.kappa)
             self._nh = None
@@ -729,11 +1007,15 @@ class FEBlockSubstrate(BoundSubstrate):
 
             self._nh = NeoHookeanBoxes(p, t, 0.5 * m.mu, 2.0 / m.kappa)
             self._e_pre = self._nh.energy(self._hom)
-            # Newton's trust region: one element edge at the patches per iteration
+            # Newton's step cap: one element edge at the patches per iteration
             self._max_step = h_min
             # round-off of Π: ~1e-14 of C10 × the block's volume × (strain + 1e-3)
-            vol = m.size**2 * m.thickness
-            self._energy_noise = 1e-14 * 0.5 * m.mu * vol * (abs(lam - 1.0) + 1e-3)
+            self._volume = m.size**2 * m.thickness
+            self._energy_noise = 1e-14 * 0.5 * m.mu * self._volume * (abs(lam - 1.0) + 1e-3)
+            self._free_node = free // 3  # the node of each interior unknown
+            self._prol_interior = self._prol[:, :n_i].tocsr()
+            self._local: _LocalRegions | None = None  # built at the first nonlinear solve
+            self._failed_at: NDArray | None = None  # where the last increment failed
         t_mesh = time.perf_counter() - t0
         self._info_base = dict(
             mesh=m.mesh,
@@ -752,10 +1034,10 @@ class FEBlockSubstrate(BoundSubstrate):
             self._set_info(0.0, 0.0)
             zero = np.zeros(2 * self.n_fa)
             t0 = time.perf_counter()
-            r, its, res = self._newton(np.zeros(n_red), fixed_fa=True)
+            r, its, res, why = self._newton(np.zeros(n_red), fixed_fa=True)
             if r is None:  # the homogeneous state is exact: only round-off to remove
                 raise GeometryError(
-                    f"the pre-stretched block is not in equilibrium (residual {res:.3g} nN)"
+                    f"the pre-stretched block is not in equilibrium ({why}; residual {res:.3g} nN)"
                 )
             self.newton = NewtonInfo(its, res, 0.0, time.perf_counter() - t0)
             self._states[zero.tobytes()] = r
@@ -782,7 +1064,7 @@ class FEBlockSubstrate(BoundSubstrate):
         k_if = kred[:n_i, n_i:].toarray()
         k_ff = kred[n_i:, n_i:].toarray()
         t0 = time.perf_counter()
-        solver = _SPDSolver(k_ii, self.model.solver)
+        solver = _SPDSolver(k_ii, self.model.solver, self._symbolic)
         t_fac = time.perf_counter() - t0
         t0 = time.perf_counter()
         schur = k_ff.copy()
@@ -801,122 +1083,177 @@ class FEBlockSubstrate(BoundSubstrate):
 
     def _newton(
         self, r: NDArray, fixed_fa: bool, loads: NDArray | None = None
-    ) -> tuple[NDArray | None, int, float]:
+    ) -> tuple[NDArray | None, int, float, str | None]:
         """Minimise Π(hom + P r) − loads·U over the interior (and the FA DOFs unless fixed).
 
-        Returns (r, iterations, residual); r is None when a tangent is not
-        positive definite or the iteration limit is reached (the caller
-        shortens the increment).
+        :func:`_minimise` with the nonlinear elimination of local snap-throughs
+        (:class:`_LocalRegions`). Returns (r, iterations, residual, None) or,
+        when it does not converge within ``max_newton`` iterations (or finds no
+        descent), (None, iterations, residual, why); the caller shortens the
+        increment.
         """
         m, nh = self.model, self._nh
         n_i = self._n_i
-        sl = slice(0, n_i) if fixed_fa else slice(None)
-        ext = np.zeros(len(r))
+        n_z = n_i if fixed_fa else len(r)
+        ext = np.zeros(n_z)
         if loads is not None:
             ext[n_i:] = loads
+        prol = self._prol_interior if fixed_fa else self._prol
+        base = r.copy()
 
-        def total(rr):
-            return nh.energy(self._full(rr)) - ext @ rr
+        def full(z):
+            rr = base.copy()
+            rr[:n_z] = z
+            return self._full(rr)
 
-        r = r.copy()
-        e = total(r)
-        res = math.inf
-        sigma = 0.0
-        for it in range(m.max_newton + 1):
-            try:
-                g = self._prol.T @ nh.gradient(self._full(r)) - ext
-            except GeometryError:  # an element inverted at r
-                return None, it, res
-            res = float(np.abs(g[sl]).max()) if g[sl].size else 0.0
-            if res < m.newton_tol:
-                return r, it, res
-            if it == m.max_newton:
-                return None, it, res
-            tf = time.perf_counter()
-            try:
-                hess = self._reduced_hessian(r)[sl, sl].tocsc()
-            except GeometryError:
-                return None, it, res
-            step = np.zeros(len(r))
-            step[sl], sigma = _shifted_solve(hess, g[sl], m.solver, sigma)
-            self._set_info(time.perf_counter() - tf, 0.0)
-            slope = float(g @ step)
-            if not slope < 0.0:  # no descent direction even with the shift
-                return None, it, res
-            # trust region: no node moves more than max_step in one iteration
-            largest = float(np.abs(self._prol @ step).max())
-            alpha = min(1.0, self._max_step / largest) if largest > 0 else 1.0
-            g_norm = float(np.linalg.norm(g[sl]))
-            while True:  # backtracking on the energy (inversion -> inf -> shorter step)
-                trial = r + alpha * step
-                e_new = total(trial)
-                if e_new <= e + 1e-4 * alpha * slope:
-                    break
-                if abs(e_new - e) <= self._energy_noise:  # round-off: the force norm decides
-                    try:
-                        g_new = self._prol.T @ nh.gradient(self._full(trial)) - ext
-                    except GeometryError:
-                        g_new = None
-                    if g_new is not None and np.linalg.norm(g_new[sl]) < g_norm:
-                        break
-                if alpha < 1e-8:
-                    return None, it, res
-                alpha *= 0.5
-            r, e = trial, e_new
-        raise AssertionError("unreachable: the loop returns at it == max_newton")
+        def gradient(z):
+            return (prol.T @ nh.gradient(full(z))) - ext
 
-    def _solve(self, r0: NDArray, target: NDArray, fixed_fa: bool, depth: int = 0) -> NDArray:
+        prob = _Minimisation(
+            energy=lambda z: nh.energy(full(z)) - ext @ z,
+            gradient=gradient,
+            hessian=lambda z: (prol.T @ nh.hessian(full(z)) @ prol).tocsc(),
+            move=lambda s: float(np.abs(prol @ s).max()),
+            noise=self._energy_noise,
+        )
+        if self._local is None:
+            self._local = _LocalRegions(self, radius=3.0 * self._max_step)
+        local = self._local
+
+        def relax(z, g, res):
+            dofs = local.region(g[:n_i])
+            if len(dofs) > n_i // 4:  # not local: leave it to the global iteration
+                return z, prob.energy(z)
+            rr = base.copy()
+            rr[:n_z] = z
+            rr = local.relax(rr, dofs, tol=max(m.newton_tol, 1e-3 * res), max_iter=m.max_newton)
+            return rr[:n_z], prob.energy(rr[:n_z])
+
+        out = _minimise(
+            prob, r[:n_z].copy(), tol=m.newton_tol, max_iter=m.max_newton,
+            max_step=self._max_step, backend=m.solver, relax=relax, symbolic=self._symbolic,
+        )  # fmt: skip
+        if out.failure is not None:
+            if out.gradient is not None and n_i:  # where the residual is largest
+                self._failed_at = self.p[:, self._free_node[np.argmax(np.abs(out.gradient[:n_i]))]]
+            return None, out.iterations, out.residual, out.failure
+        rr = base.copy()
+        rr[:n_z] = out.z
+        return rr, out.iterations, out.residual, None
+
+    def _increment(
+        self, r0: NDArray, target: NDArray, fixed_fa: bool
+    ) -> tuple[NDArray | None, int, float, str | None]:
+        """One load increment from the equilibrium r0 to ``target`` (see :meth:`_solve`)."""
+        n_i = self._n_i
+        if not fixed_fa:  # the first Newton step (full tangent) is the predictor
+            return self._newton(r0, False, target)
+        # tangent predictor: the interior's linear response to the moved patches
+        try:
+            kred = self._reduced_hessian(r0)
+            g0 = self._prol.T @ self._nh.gradient(self._full(r0))
+            solver = _SPDSolver(kred[:n_i, :n_i], self.model.solver, self._symbolic)
+        except (_NotPositiveDefinite, GeometryError):
+            return None, 0, math.inf, "the tangent at the start is not positive definite"
+        r = r0.copy()
+        r[n_i:] = target
+        r[:n_i] -= solver.solve(g0[:n_i] + kred[:n_i, n_i:] @ (target - r0[n_i:]))
+        if not math.isfinite(self._nh.energy(self._full(r))):
+            j_min, theta = self._nh.jacobians(self._full(r))
+            worst = int(np.argmin(np.minimum(j_min, theta)))
+            self._failed_at = self.p[:, self.t[:, worst]].mean(axis=1)
+            return None, 0, math.inf, "the tangent predictor inverts an element"
+        return self._newton(r, True)
+
+    def _solve(self, r0: NDArray, target: NDArray, fixed_fa: bool) -> NDArray:
         """Equilibrium from the equilibrated state r0 to a new FA displacement or load target.
 
         ``fixed_fa``: target = FA displacements (2n,), else FA loads (2n,).
         r0 is an equilibrium state (under its own FA displacements or loads).
-        The predictor is the tangent step for the increment (the interior's
-        response to the moved patches, or the first full Newton step under
-        the added load); Newton with an energy line search corrects it. An
-        increment that inverts an element or meets an indefinite tangent is
-        halved (at most 6 levels deep).
+        Adaptive load stepping along the straight path from r0's FA
+        displacements (loads) to the target: each increment is a tangent
+        predictor (the interior's response to the moved patches, or the first
+        full Newton step under the added load) corrected by :meth:`_newton`;
+        an increment that fails (an inverting predictor, no convergence) is
+        halved and restarted from the last converged state, and after an
+        increment that converged in few iterations the next one is doubled.
+        Gives up (:class:`GeometryError`, naming where it failed and the FA
+        next to it) when the increment falls below ``2⁻¹⁰`` of the path.
         """
-        if depth == 0:
-            self._acc = [0, 0, time.perf_counter()]
         n_i = self._n_i
-        out, its, res = None, 0, math.inf
-        try:
-            if fixed_fa:  # tangent predictor: the interior's response to the moved patches
-                kred = self._reduced_hessian(r0)
-                g0 = self._prol.T @ self._nh.gradient(self._full(r0))
-                solver = _SPDSolver(kred[:n_i, :n_i], self.model.solver)
-                r = r0.copy()
-                r[n_i:] = target
-                r[:n_i] -= solver.solve(g0[:n_i] + kred[:n_i, n_i:] @ (target - r0[n_i:]))
-                if math.isfinite(self._nh.energy(self._full(r))):
-                    out, its, res = self._newton(r, True)
-            else:  # the first Newton step (full tangent) is the predictor
-                out, its, res = self._newton(r0, False, target)
-        except _NotPositiveDefinite:
-            out = None
-        if out is None:
-            if depth >= 6:
-                raise GeometryError(
-                    f"the neo-Hookean block found no equilibrium for this FA increment even "
-                    f"after halving it 6 times (last residual {res:.3g} nN): the FA "
-                    "displacements or loads are too large for the mesh near the patches"
-                )
-            if fixed_fa:
-                mid_target = 0.5 * (r0[n_i:] + target)
-            else:
-                mid_target = 0.5 * (self._load_of(r0) + target)
-            mid = self._solve(r0, mid_target, fixed_fa, depth + 1)
-            return self._solve(mid, target, fixed_fa, depth + 1)
-        self._acc[0] += its
-        self._acc[1] += 1
+        m = self.model
+        t_start = time.perf_counter()
+        start = r0[n_i:].copy() if fixed_fa else self._load_of(r0)
+        t, dt, r = 0.0, 1.0, r0
+        iterations = increments = failed = 0
+        local0 = (self._local.solves, self._local.iterations) if self._local else (0, 0)
+        res, why = math.inf, None
+        while t < 1.0:
+            dt = min(dt, 1.0 - t)  # (a halving must shorten the actual increment)
+            t1 = 1.0 if dt == 1.0 - t else t + dt
+            goal = target if t1 == 1.0 else start + t1 * (target - start)
+            out, its, res, why = self._increment(r, goal, fixed_fa)
+            iterations += its
+            _log.info(
+                "increment %.4g -> %.4g of the path: %s after %d iterations, residual %.3e nN",
+                t, t1, "converged" if out is not None else f"failed ({why})", its, res,
+            )  # fmt: skip
+            if out is None:
+                failed += 1
+                dt *= 0.5
+                if dt < 2.0**-10:
+                    raise GeometryError(self._no_equilibrium(t, fixed_fa, res, why))
+                continue
+            r, t = out, t1
+            increments += 1
+            if its <= m.max_newton // 3:
+                dt *= 2.0
+        local = self._local
+        d = self._full(r)
         self.newton = NewtonInfo(
-            iterations=self._acc[0],
+            iterations=iterations,
             residual=res,
-            energy=self._nh.energy(self._full(out)) - self._e_pre,
-            wall_time=time.perf_counter() - self._acc[2],
-            increments=self._acc[1],
+            energy=self._nh.energy(d) - self._e_pre,
+            wall_time=time.perf_counter() - t_start,
+            increments=increments,
+            failed_increments=failed,
+            local_solves=(local.solves - local0[0]) if local else 0,
+            local_iterations=(local.iterations - local0[1]) if local else 0,
+            folded_faces=len(self._folds(d)),
         )
-        return out
+        return r
+
+    def _folds(self, d: NDArray) -> NDArray[np.int64]:
+        """Indices (into ``_top_faces``) of the top faces that displacement d folds over.
+
+        A face is folded where the in-plane area at one of its corners (the z
+        component of the corner's edge cross product) is ≤ 0: seen from above,
+        the deformed surface overhangs itself there.
+        """
+        q = self._top_faces
+        x = (self.p + d.reshape(-1, 3).T)[:2, q]  # (2, 4, m)
+        nxt, prv = np.roll(x, -1, axis=1) - x, np.roll(x, 1, axis=1) - x
+        area = nxt[0] * prv[1] - nxt[1] * prv[0]  # (4, m)
+        return np.flatnonzero(area.min(axis=0) <= 0.0)
+
+    def _no_equilibrium(self, t: float, fixed_fa: bool, res: float, why: str | None) -> str:
+        """The message of a failed solve: how far it got, where the residual is largest."""
+        what = "FA displacements" if fixed_fa else "FA loads"
+        where = ""
+        if self._failed_at is not None:
+            x = self._failed_at
+            fa = int(np.argmin(np.linalg.norm(self.positions - x[:2], axis=1)))
+            kind = "inverted element" if why and "inverts" in why else "largest residual"
+            where = (
+                f"; the {kind} is at ({x[0]:.2f}, {x[1]:.2f}, {x[2]:.2f}) µm, next to FA {fa} "
+                f"at {self.positions[fa].round(2).tolist()} µm"
+            )
+        return (
+            f"the neo-Hookean block found no equilibrium on the way to the target {what}: "
+            f"converged to {100 * t:.1f} % of the way, then even an increment of 2^-10 of it "
+            f"failed ({why}; last residual {res:.3g} nN){where}. The FA displacements or "
+            "loads are too large for the mesh near the patches: refine h, or reduce them"
+        )
 
     def _load_of(self, r: NDArray) -> NDArray:
         """The FA loads (force on the substrate, 2n) that hold state r in equilibrium."""
@@ -1011,6 +1348,26 @@ class FEBlockSubstrate(BoundSubstrate):
     def prestretch_field(self) -> NDArray[np.float64]:
         """Nodal displacement (3, n_nodes) [µm] of the homogeneous pre-stretched state."""
         return self._hom.reshape(-1, 3).T
+
+    def surface_folds(self, u: ArrayLike) -> NDArray[np.float64]:
+        """Reference centres (m, 2) [µm] of the top-surface faces that FA displacements u fold.
+
+        A face is folded where the in-plane area at one of its corners is ≤ 0:
+        seen from above, the deformed surface overhangs itself — a crease
+        ahead of a strongly displaced patch (neo-Hookean), or a sign that the
+        displacements are far outside the small-strain range (linear). No
+        self-contact is modelled, so the surface may overlap itself there.
+
+        Examples
+        --------
+        >>> sub = FEBlock(size=60.0, thickness=20.0, mesh="tensor", growth=2.0).bind(
+        ...     [[0.0, 0.0]], [0.0])
+        >>> len(sub.surface_folds([[0.2, 0.0]])), len(sub.surface_folds([[3.0, 0.0]])) > 0
+        (0, True)
+        """
+        d = self._field(self._vector(u, "u")) + self._hom
+        faces = self._top_faces[:, self._folds(d)]
+        return self.p[:2, faces].mean(axis=1).T
 
     def surface_matrix(self, points: ArrayLike) -> sp.csr_matrix:
         """Sparse (m, n_nodes) interpolation of nodal values to surface points (m, 2)."""

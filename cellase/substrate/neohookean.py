@@ -186,6 +186,19 @@ class NeoHookeanBoxes:
             total += float(self._vol[s] @ (w_iso.mean(axis=1) + theta_m1**2 / self.d1))
         return total
 
+    def jacobians(self, d: NDArray) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Per element: the smallest Gauss-point J and the mean dilatation θ, for d (3 n_nodes,).
+
+        Both are 1 in the reference state; an element is inverted where either is ≤ 0.
+        """
+        j_min = np.empty(self.n_elements)
+        theta = np.empty(self.n_elements)
+        for s in self._chunks():
+            f, _ = self._kinematics(d, s)
+            j = np.linalg.det(f)
+            j_min[s], theta[s] = j.min(axis=1), j.mean(axis=1)
+        return j_min, theta
+
     def _qp_terms(self, f: NDArray):
         j = np.linalg.det(f)
         if np.any(j <= 0.0):
