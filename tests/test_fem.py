@@ -7,6 +7,7 @@ the analytic rigid-patch estimate and the Layer Green's function.
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from skfem import Basis, BilinearForm, ElementHex1, ElementVectorH1, MeshHex
 from skfem.helpers import ddot, sym_grad, trace
 
@@ -125,6 +126,28 @@ def test_superlu_matches_cholmod():
     a = FEBlock(solver="superlu", **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
     b = FEBlock(solver="cholmod", **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
     assert np.allclose(a, b, rtol=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["superlu", "cholmod"])
+def test_spd_solver_detects_indefinite(backend):
+    """Both backends refuse a matrix that is not positive definite (Sylvester's inertia)."""
+    if backend == "cholmod":
+        pytest.importorskip("sksparse.cholmod")
+    rng = np.random.default_rng(3)
+    a = sp.random(200, 200, density=0.03, random_state=rng)
+    a = (a + a.T).tocsc()
+    lam = np.linalg.eigvalsh(a.toarray())
+    spd = (a + (0.5 - lam[0]) * sp.identity(200)).tocsc()  # smallest eigenvalue 0.5
+    x = fem._SPDSolver(spd, backend).solve(np.ones(200))
+    assert np.allclose(spd @ x, 1.0)
+    indefinite = (a - np.median(lam) * sp.identity(200)).tocsc()  # half its eigenvalues < 0
+    with pytest.raises(fem._NotPositiveDefinite):
+        fem._SPDSolver(indefinite, backend)
+    one_negative = (a - 0.5 * (lam[0] + lam[1]) * sp.identity(200)).tocsc()
+    with pytest.raises(fem._NotPositiveDefinite):
+        fem._SPDSolver(one_negative, backend)
+    if backend == "superlu":  # the linear material skips the test (CHOLMOD always makes it)
+        fem._SPDSolver(indefinite, backend, check_pd=False)
 
 
 def test_far_fas_decouple_and_match_layer():
@@ -280,7 +303,8 @@ def test_neohookean_prestretch():
     assert np.allclose(lin.stiffness(), k0, rtol=1e-9)  # linear: superposition
 
 
-def test_neohookean_rim_crease_converges():
+@pytest.mark.parametrize("solver", ["superlu", "cholmod"])
+def test_neohookean_rim_crease_converges(solver):
     """Two close FAs moved ~2 µm: the surface ahead of the patches creases; Newton gets there.
 
     FAs 76 and 77 of ``endothelial_cell(seed=1)`` (0.26 µm apart, patches
@@ -293,7 +317,9 @@ def test_neohookean_rim_crease_converges():
     local relaxation of the crease (nonlinear elimination) it converges in
     ~35 iterations over 3 increments.
     """
-    kw = dict(h=0.5, growth_distance=1.0, center=(0.0, 0.0))
+    if solver == "cholmod":
+        pytest.importorskip("sksparse.cholmod")
+    kw = dict(h=0.5, growth_distance=1.0, center=(0.0, 0.0), solver=solver)
     pos, angles = [[-25.631, 40.320], [-25.644, 40.061]], [-1.121, -0.952]
     u = np.array([[1.009, -1.707], [1.086, -1.686]])
     nh = FEBlock(material="neo-hookean", **kw).bind(pos, angles)

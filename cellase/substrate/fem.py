@@ -357,16 +357,27 @@ class _NotPositiveDefinite(ArithmeticError):
 class _SPDSolver:
     """Factorisation of a sparse SPD matrix: CHOLMOD if importable, else SuperLU.
 
-    CHOLMOD detects a matrix that is not positive definite
-    (:class:`_NotPositiveDefinite`); SuperLU does not, so nonlinear callers
-    also check that a Newton step is a descent direction. ``symbolic``: a
+    A matrix that is not positive definite raises
+    :class:`_NotPositiveDefinite`: CHOLMOD finds it while factorising;
+    SuperLU factorises without pivoting off the diagonal (symmetric ordering,
+    ``diag_pivot_thresh = 0``), so A = L U with U's diagonal the pivots of
+    A = L D Lᵀ, and by Sylvester's law of inertia A is positive definite iff
+    they are all positive (checked when ``check_pd``; it costs a copy of U,
+    so the linear material, positive definite by construction, skips it).
+    Nonlinear callers also check that a Newton step descends. ``symbolic``: a
     dict in which CHOLMOD's symbolic analysis (fill-reducing ordering,
     elimination tree; a quarter of a factorisation of the block's tangent) is
     kept per sparsity pattern and reused (Newton factorises the same pattern
     every iteration).
     """
 
-    def __init__(self, a: sp.spmatrix, backend: str = "auto", symbolic: dict | None = None):
+    def __init__(
+        self,
+        a: sp.spmatrix,
+        backend: str = "auto",
+        symbolic: dict | None = None,
+        check_pd: bool = True,
+    ):
         if backend not in ("auto", "cholmod", "superlu"):
             raise ParameterError(f"solver = {backend!r}; expected 'auto', 'cholmod' or 'superlu'")
         if backend == "cholmod" and _cholmod_cholesky is None:
@@ -398,6 +409,12 @@ class _SPDSolver:
                 diag_pivot_thresh=0.0,
                 options={"SymmetricMode": True},
             )
+            if check_pd:
+                if not np.array_equal(self._f.perm_r, self._f.perm_c):  # a zero pivot
+                    raise _NotPositiveDefinite("SuperLU pivoted off the diagonal: A is singular")
+                negative = int(np.count_nonzero(self._f.U.diagonal() <= 0.0))
+                if negative:
+                    raise _NotPositiveDefinite(f"{negative} pivots of the matrix are <= 0")
 
     def solve(self, b: NDArray) -> NDArray:
         if self.backend == "cholmod":
@@ -413,12 +430,11 @@ def _shifted_solve(
     Away from equilibrium the tangent of the neo-Hookean block can be
     indefinite (compressed, sheared elements at a patch rim). Then a
     Levenberg shift of the diagonal D = diag(A), σ = 10⁻⁴, 10⁻³, … 1, is
-    added until the factorisation (CHOLMOD) succeeds and the step descends;
-    SuperLU, which does not detect indefiniteness, is checked by the descent
-    test alone. The search starts a decade below the previous iteration's σ
-    (*start*; each failed attempt costs a factorisation). One step of
-    iterative refinement sharpens the solve (the block's tangent is
-    ill-conditioned: κ/μ ≈ 714 and a 100:1 element-size ratio).
+    added until the factorisation finds it positive definite
+    (:class:`_SPDSolver`) and the step descends. The search starts a decade
+    below the previous iteration's σ (*start*; each failed attempt costs a
+    factorisation). One step of iterative refinement sharpens the solve (the
+    block's tangent is ill-conditioned: κ/μ ≈ 714 and a 100:1 element-size ratio).
     """
     diag = sp.diags(np.abs(a.diagonal()))
     ladder = (0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)
@@ -1064,7 +1080,7 @@ class FEBlockSubstrate(BoundSubstrate):
         k_if = kred[:n_i, n_i:].toarray()
         k_ff = kred[n_i:, n_i:].toarray()
         t0 = time.perf_counter()
-        solver = _SPDSolver(k_ii, self.model.solver, self._symbolic)
+        solver = _SPDSolver(k_ii, self.model.solver, self._symbolic, check_pd=not self.linear)
         t_fac = time.perf_counter() - t0
         t0 = time.perf_counter()
         schur = k_ff.copy()
