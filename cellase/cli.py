@@ -198,8 +198,15 @@ def build_parser() -> argparse.ArgumentParser:
         prog="cellase", description="Discrete network models of cells and virtual TFM."
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    pool = argparse.ArgumentParser(add_help=False)  # the options of the process-pool commands
+    pool.add_argument(
+        "--workers", type=int, default=None, help="worker processes (default: all CPUs; 1: serial)"
+    )
+    pool.add_argument("--no-progress", action="store_true", help="no progress bar")
     p = sub.add_parser(
-        "tfm", help="the main job: random cells on the substrate through virtual TFM (Δε_A)"
+        "tfm",
+        parents=[pool],
+        help="the main job: random cells on the substrate through virtual TFM (Δε_A)",
     )
     p.add_argument("--input", default=None, help="cell input TOML (default: shipped HUVEC)")
     p.add_argument("--cells", type=int, default=5, help="number of random cells (default 5)")
@@ -218,9 +225,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default="results.h5", help="HDF5 results file ('none': no file)")
     p.add_argument("--marker-sets", type=int, default=3, help="marker sets per case (3)")
-    p.add_argument(
-        "--workers", type=int, default=None, help="worker processes (default: all CPUs; 1: serial)"
-    )
     p.add_argument("--method", default="monolithic", help="coupling: monolithic (default) or lm")
     p.add_argument(
         "--no-images",
@@ -230,7 +234,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-direct", action="store_true", help="skip the direct Δε_A")
     p.add_argument("--no-traction", action="store_true", help="skip the FTTC traction recovery")
     p.add_argument("--no-figures", action="store_true", help="write no figures")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--set",
         action="append",
@@ -240,17 +243,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_tfm)
     p = sub.add_parser(
-        "study", help="a parameter study: variants × cells × load cases, resumable, in parallel"
+        "study",
+        parents=[pool],
+        help="a parameter study: variants × cells × load cases, resumable, in parallel",
     )
     p.add_argument("study", help="study TOML, e.g. inputs/study.toml")
     p.add_argument("--out", default="study.h5", help="study HDF5 file (finished runs are kept)")
     p.add_argument(
-        "--workers", type=int, default=None, help="worker processes (default: all CPUs; 1: serial)"
-    )
-    p.add_argument(
         "--scheduler", default=None, help="Dask scheduler address, e.g. tcp://host:8786"
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_study)
     p = sub.add_parser("relax", help="build a cell or monolayer from an input file and relax it")
     p.add_argument(

@@ -60,6 +60,7 @@ __all__ = [
     "CLASS_COLOURS",
     "CLASS_LINEWIDTHS",
     "FA_COLOUR",
+    "SERIES_COLOURS",
     "plot_bins",
     "plot_fa_force_histogram",
     "plot_markers",
@@ -93,6 +94,9 @@ CLASS_LINEWIDTHS: dict[str, float] = {
 
 #: Face colour of the focal-adhesion dots.
 FA_COLOUR = "#56B4E9"
+
+#: Colours of the series of one plot (regions, load cases), in order (Okabe–Ito).
+SERIES_COLOURS = ("#0072B2", "#D55E00", "#009E73", "#CC79A7")
 
 _FALLBACK_COLOURS = ("#F0E442", "#555555", "#882255", "#44AA99")  # for classes added later
 _REFERENCE_CLASSES = ("membrane", "nuclear_membrane")
@@ -460,12 +464,11 @@ def plot_bins(
     1
     """
     ax = _new_ax(ax)
-    colours = ("#0072B2", "#D55E00", "#009E73", "#CC79A7")
     for k, (label, (edges, counts, value)) in enumerate(bins.items()):
         e = np.asarray(edges, dtype=float)
         c = np.asarray(counts, dtype=float)
         frac = c / c.sum() if c.sum() else c
-        colour = colours[k % len(colours)]
+        colour = SERIES_COLOURS[k % len(SERIES_COLOURS)]
         ax.stairs(frac, e, color=colour, linewidth=1.4, label=f"{label}: {value:.4f}")
         ax.axvline(value, color=colour, linestyle="--", linewidth=1.0)
     ax.set_xlabel("ε_A")
@@ -504,13 +507,12 @@ def plot_fa_force_histogram(
         mags[label] = np.linalg.norm(a, axis=-1) if a.ndim == 2 else a.ravel()
     top = max((float(m.max()) for m in mags.values() if m.size), default=1.0)
     edges = np.linspace(0.0, top * 1.02, bins + 1)
-    colours = ("#0072B2", "#D55E00", "#009E73", "#CC79A7")
     for k, (label, m) in enumerate(mags.items()):
         counts, _ = np.histogram(m, bins=edges)
         ax.stairs(
             counts,
             edges,
-            color=colours[k % len(colours)],
+            color=SERIES_COLOURS[k % len(SERIES_COLOURS)],
             linewidth=1.4,
             label=f"{label}: mean {m.mean():.2f} nN (n = {m.size})",
         )
@@ -627,7 +629,6 @@ def plot_sensitivity(rows, control: str = "control") -> Figure:
     cases = sorted({r["area_strain"] for r in rows})
     fig, (ax_abs, ax_rel) = plt.subplots(1, 2, figsize=(max(8.0, 1.6 * len(variants) + 4), 4.2))
     width = 0.8 / (2 * len(cases))
-    colours = ("#0072B2", "#D55E00", "#009E73", "#CC79A7")
     x = np.arange(len(variants))
     for c, eps in enumerate(cases):
         by = {r["variant"]: r for r in rows if r["area_strain"] == eps}
@@ -640,7 +641,7 @@ def plot_sensitivity(rows, control: str = "control") -> Figure:
             off = (2 * c + s - len(cases) + 0.5) * width
             kw = dict(
                 width=width,
-                color=colours[c % len(colours)],
+                color=SERIES_COLOURS[c % len(SERIES_COLOURS)],
                 hatch=hatch,
                 alpha=0.9 if s == 0 else 0.5,
                 edgecolor="#333333",

@@ -567,14 +567,14 @@ class StudySummary:
             "|---|---|---|---|---|---|---|---|",
         ]
 
+        from .tfm.job import format_mean_sem
         from .tfm.job import format_number as num
 
         for r in self.rows:
             lines.append(
                 f"| {r['variant']} | {r['area_strain']:g} | {r['n']} | "
-                f"{num(r['delta_eps_A'], '.4f')} ± {num(r['delta_eps_A_sem'], '.4f')} | "
-                f"{num(r['relative'], '+.1%')} | {num(r['delta_eps_A_direct'], '.4f')} ± "
-                f"{num(r['delta_eps_A_direct_sem'], '.4f')} | "
+                f"{format_mean_sem(r, 'delta_eps_A')} | {num(r['relative'], '+.1%')} | "
+                f"{format_mean_sem(r, 'delta_eps_A_direct')} | "
                 f"{num(r['relative_direct'], '+.1%')} | {num(r['mean_fa_force'], '.3f')} |"
             )
         return "\n".join(lines)

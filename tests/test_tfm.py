@@ -211,19 +211,14 @@ def test_virtual_tfm_bad_input():
 # -- the main job on a small cell -------------------------------------------------------------
 
 
+#: The small main job; the resume test must rerun exactly these settings.
+SMALL_RUN = dict(overrides=SMALL, cells=1, seed=2, marker_sets=2, progress=False, verbose=False)
+
+
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("tfm") / "results.h5"
-    table = cellase.tfm.run(
-        overrides=SMALL,
-        cells=1,
-        seed=2,
-        out=out,
-        marker_sets=2,
-        figures=True,
-        progress=False,
-        verbose=False,
-    )
+    table = cellase.tfm.run(out=out, figures=True, **SMALL_RUN)
     return table, out
 
 
@@ -279,16 +274,7 @@ def test_run_resumes_finished_cases(small_run, tmp_path):
     with h5py.File(copy, "a") as f:
         f["cell_000/area_strain_0.1"].attrs["complete"] = False
         stamp = f["cell_000/area_strain_0"].attrs["timings"]
-    again = cellase.tfm.run(
-        overrides=SMALL,
-        cells=1,
-        seed=2,
-        out=copy,
-        marker_sets=2,
-        figures=False,
-        progress=False,
-        verbose=False,
-    )
+    again = cellase.tfm.run(out=copy, figures=False, **SMALL_RUN)
     with h5py.File(copy) as f:
         assert f["cell_000/area_strain_0"].attrs["timings"] == stamp  # reused
         assert f["cell_000/area_strain_0.1"].attrs["complete"]

@@ -593,8 +593,7 @@ class _LocalRegions:
 
         self.sub = sub
         self.radius, self.frac = float(radius), float(frac)
-        n_i = sub._n_i
-        self.prol = sub._prol[:, :n_i].tocsc()
+        self.prol = sub._prol_interior.tocsc()
         self.xyz = sub.p[:, sub._free_node].T  # (n_i, 3): the node of each interior unknown
         self.tree = cKDTree(self.xyz)
         nn, ne = sub.p.shape[1], sub.t.shape[1]
@@ -1117,10 +1116,13 @@ class FEBlockSubstrate(BoundSubstrate):
         prol = self._prol_interior if fixed_fa else self._prol
         base = r.copy()
 
-        def full(z):
+        def state(z):  # the reduced state r with its unknowns z (the FA DOFs from base if fixed)
             rr = base.copy()
             rr[:n_z] = z
-            return self._full(rr)
+            return rr
+
+        def full(z):
+            return self._full(state(z))
 
         def gradient(z):
             return (prol.T @ nh.gradient(full(z))) - ext
@@ -1140,9 +1142,9 @@ class FEBlockSubstrate(BoundSubstrate):
             dofs = local.region(g[:n_i])
             if len(dofs) > n_i // 4:  # not local: leave it to the global iteration
                 return z, prob.energy(z)
-            rr = base.copy()
-            rr[:n_z] = z
-            rr = local.relax(rr, dofs, tol=max(m.newton_tol, 1e-3 * res), max_iter=m.max_newton)
+            rr = local.relax(
+                state(z), dofs, tol=max(m.newton_tol, 1e-3 * res), max_iter=m.max_newton
+            )
             return rr[:n_z], prob.energy(rr[:n_z])
 
         out = _minimise(
@@ -1153,9 +1155,7 @@ class FEBlockSubstrate(BoundSubstrate):
             if out.gradient is not None and n_i:  # where the residual is largest
                 self._failed_at = self.p[:, self._free_node[np.argmax(np.abs(out.gradient[:n_i]))]]
             return None, out.iterations, out.residual, out.failure
-        rr = base.copy()
-        rr[:n_z] = out.z
-        return rr, out.iterations, out.residual, None
+        return state(out.z), out.iterations, out.residual, None
 
     def _increment(
         self, r0: NDArray, target: NDArray, fixed_fa: bool

@@ -79,6 +79,7 @@ __all__ = [
     "TFMTable",
     "case_record",
     "load",
+    "format_mean_sem",
     "format_number",
     "make_substrate",
     "mean_sem",
@@ -122,6 +123,17 @@ def format_number(x: float, spec: str) -> str:
     ('0.012', '–')
     """
     return format(x, spec) if np.isfinite(x) else "–"
+
+
+def format_mean_sem(row: dict, key: str, spec: str = ".4f") -> str:
+    """``"mean ± sem"`` of ``row[key]`` and ``row[key + "_sem"]`` (see :func:`format_number`).
+
+    Examples
+    --------
+    >>> format_mean_sem({"d": 0.02161, "d_sem": 0.00131}, "d")
+    '0.0216 ± 0.0013'
+    """
+    return f"{format_number(row[key], spec)} ± {format_number(row[key + '_sem'], spec)}"
 
 
 def mean_sem(values) -> tuple[float, float]:
@@ -217,9 +229,8 @@ class TFMTable:
             lines.append(
                 f"mean ε_A = {eps:g}: R_cell {num(m['R_cell'], '.2e')} nN, FA force "
                 f"{num(m['mean_fa_force'], '.3f')} nN, Δε_A images "
-                f"{num(m['delta_eps_A'], '.4f')} ± {num(m['delta_eps_A_sem'], '.4f')}, direct "
-                f"{num(m['delta_eps_A_direct'], '.4f')} ± "
-                f"{num(m['delta_eps_A_direct_sem'], '.4f')} (± SEM, n = "
+                f"{format_mean_sem(m, 'delta_eps_A')}, direct "
+                f"{format_mean_sem(m, 'delta_eps_A_direct')} (± SEM, n = "
                 f"{len(self.column('cell', eps))})"
             )
         return "\n".join(lines)
