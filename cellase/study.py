@@ -410,14 +410,8 @@ def execute(spec: RunSpec) -> dict:
     info = summary(cell)
     n_sf = info["fibres"].get("ventral_sf", 0) + info["fibres"].get("perinuclear_sf", 0)
     row.update(variant=spec.variant.name, cell=spec.cell, seed=spec.cell_seed, n_sf=n_sf)
-    rec = case_record(coupled, tfm, row)
-    rec["attrs"].update(
-        variant=spec.variant.name,
-        cell=spec.cell,
-        seed=spec.cell_seed,
-        n_fa=info["n_fa"],
-        n_sf=n_sf,
-    )
+    rec = case_record(coupled, tfm, row)  # its attrs take cell, seed, n_fa, n_sf from the row
+    rec["attrs"]["variant"] = spec.variant.name
     rec["key"] = spec.key
     rec["pid"] = os.getpid()
     rec["built"] = cell  # the network before activation (the main job stores it per cell)

@@ -322,9 +322,8 @@ def virtual_tfm(
         from .registration import register
 
         # markers beyond the field by more than the largest displacement and a spot
-        ring = np.concatenate(
-            [fov.grid_um(8)[[0, -1]].reshape(-1, 2), fov.grid_um(8)[:, [0, -1]].reshape(-1, 2)]
-        )
+        coarse = fov.grid_um(8)
+        ring = np.concatenate([coarse[[0, -1]].reshape(-1, 2), coarse[:, [0, -1]].reshape(-1, 2)])
         u_edge = float(np.abs(field_um(ring)).max()) if len(ring) else 0.0
         pad = u_edge + diameter_px * pixel_um + 1.0
         bounds = fov.bounds_um(margin_um=pad)
