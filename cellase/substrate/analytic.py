@@ -122,15 +122,9 @@ import scipy.special as sps
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
+from ..checks import as_points, check_patch_size, check_poisson, check_positive
 from ..errors import ParameterError
-from .base import (
-    LinearBoundSubstrate,
-    SubstrateModel,
-    as_points,
-    check_patch_size,
-    check_poisson,
-    check_positive,
-)
+from .base import LinearBoundSubstrate, SubstrateModel
 
 __all__ = [
     "C10",

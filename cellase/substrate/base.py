@@ -62,6 +62,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import as_points, check_area_strain
 from ..errors import GeometryError, ParameterError
 
 __all__ = [
@@ -69,89 +70,8 @@ __all__ = [
     "LinearBoundSubstrate",
     "Prestretch",
     "SubstrateModel",
-    "as_points",
     "orientation_angles",
 ]
-
-
-# -- validation helpers ----------------------------------------------------------------
-
-
-def check_positive(value, name: str, unit: str) -> float:
-    """``float(value)`` if it is a finite number > 0, else ParameterError naming it."""
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} = {value!r} must be a number > 0 {unit}") from None
-    if not math.isfinite(x) or x <= 0.0:
-        raise ParameterError(f"{name} = {value!r} must be a finite number > 0 {unit}")
-    return x
-
-
-def check_patch_size(
-    patch_size, name: str = "patch_size", axes: str = "axis"
-) -> tuple[float, float]:
-    """An ellipse's (major, minor) lengths [µm], validated (major >= minor > 0).
-
-    ``axes``: "axis" for full axis lengths (an FA patch's 2 × 1 µm), "semi-axis"
-    for semi-axes; only the messages differ.
-    """
-    try:
-        major, minor = (float(v) for v in patch_size)
-    except (TypeError, ValueError):
-        raise ParameterError(
-            f"{name} = {patch_size!r} must be two lengths (major, minor {axes}) in µm"
-        ) from None
-    major = check_positive(major, f"{name}[0] (major {axes})", "µm")
-    minor = check_positive(minor, f"{name}[1] (minor {axes})", "µm")
-    if minor > major:
-        raise ParameterError(
-            f"{name} = {patch_size!r}: the first entry is the major {axes} and must "
-            f"be >= the minor {axes}"
-        )
-    return major, minor
-
-
-def check_poisson(nu) -> float:
-    """Poisson's ratio as a float in (−1, 0.5] (0.5: incompressible), else ParameterError."""
-    try:
-        x = float(nu)
-    except (TypeError, ValueError):
-        raise ParameterError(f"nu = {nu!r} must be a number in (-1, 0.5]") from None
-    if not (-1.0 < x <= 0.5):  # also rejects NaN
-        raise ParameterError(
-            f"nu = {nu!r} is not a valid Poisson's ratio: it must lie in (-1, 0.5] "
-            "(0.5 is the incompressible limit)"
-        )
-    return x
-
-
-def as_points(points: ArrayLike, name: str, n: int | None = None) -> NDArray[np.float64]:
-    """Points as a float array of shape (..., 2) (or exactly (n, 2)), all finite.
-
-    Raises
-    ------
-    ParameterError
-        Wrong shape, non-numeric, or a NaN/inf entry (the first one is named).
-    """
-    try:
-        arr = np.asarray(points, dtype=float)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be an array of numbers of shape (..., 2)") from None
-    if n is not None:
-        if arr.shape != (n, 2):
-            raise ParameterError(
-                f"{name} has shape {arr.shape}; expected ({n}, 2) [one row per FA]"
-            )
-    elif arr.ndim == 0 or arr.shape[-1] != 2:
-        raise ParameterError(f"{name} has shape {arr.shape}; expected (..., 2) [x, y in µm]")
-    bad = ~np.isfinite(arr)
-    if np.any(bad):
-        idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ParameterError(
-            f"{name}{list(idx)} = {float(arr[idx])} is not finite; {name} must be finite numbers"
-        )
-    return arr
 
 
 def orientation_angles(orientations: ArrayLike | None, positions: NDArray) -> NDArray[np.float64]:
@@ -242,17 +162,7 @@ class Prestretch:
     area_strain: float = 0.0
 
     def __post_init__(self):
-        try:
-            eps = float(self.area_strain)
-        except (TypeError, ValueError):
-            raise ParameterError(
-                f"area_strain = {self.area_strain!r} must be a number > -1"
-            ) from None
-        if not math.isfinite(eps) or eps <= -1.0:
-            raise ParameterError(
-                f"area_strain = {self.area_strain!r} must be a finite number > -1"
-            )
-        object.__setattr__(self, "area_strain", eps)
+        object.__setattr__(self, "area_strain", check_area_strain(self.area_strain))
 
     @property
     def stretch(self) -> float:

@@ -166,16 +166,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import as_points, check_patch_size, check_positive
 from ..errors import GeometryError, ParameterError
 from .analytic import C10, D1
-from .base import (
-    BoundSubstrate,
-    Prestretch,
-    SubstrateModel,
-    as_points,
-    check_patch_size,
-    check_positive,
-)
+from .base import BoundSubstrate, Prestretch, SubstrateModel
 from .neohookean import homogeneous_stretch
 
 __all__ = ["FEBlock", "FEBlockSubstrate", "MeshInfo", "NewtonInfo", "graded_coordinates"]

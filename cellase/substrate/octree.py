@@ -61,8 +61,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import as_points, check_patch_size, check_positive
 from ..errors import GeometryError, ParameterError
-from .base import as_points, check_patch_size, check_positive
 
 __all__ = ["OctreeMesh", "octree_block"]
 

@@ -146,8 +146,8 @@ import numpy as np
 import scipy.fft
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import check_positive
 from ..errors import ParameterError
-from ..substrate.base import check_positive
 
 __all__ = [
     "ALPHA_GRID",

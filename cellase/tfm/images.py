@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import check_positive
 from ..errors import FileFormatError, ParameterError
-from ..substrate.base import check_positive
 
 __all__ = ["render_spots", "to_uint16", "save_image", "load_image", "IMAGE_SUFFIXES"]
 

@@ -46,8 +46,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import check_positive
 from ..errors import ParameterError
-from ..substrate.base import check_positive
 
 __all__ = ["DEFAULT_DENSITY", "PIXEL_UM", "FieldOfView", "random_markers"]
 

@@ -148,8 +148,8 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy import ndimage
 
+from ..checks import check_positive
 from ..errors import ParameterError
-from ..substrate.base import check_positive
 from .bspline import BSplineGrid, _as_intervals
 
 __all__ = [
