@@ -47,7 +47,7 @@ import numpy as np  # noqa: E402
 
 import cellase  # noqa: E402
 from cellase.errors import GeometryError  # noqa: E402
-from cellase.substrate import FEBlock, HalfSpace, Layer, analytic  # noqa: E402
+from cellase.substrate import FEBlock, HalfSpace, Layer, layer_kernel  # noqa: E402
 
 #: FE mesh levels (h [µm], growth_distance), coarse to fine; the last is the reference
 LEVELS = [(0.5, 1.0), (0.5, 2.0), (0.25, 1.0), (0.25, 1.5)]
@@ -178,8 +178,8 @@ def main(argv=None) -> None:
         f"|f| = {np.linalg.norm(loads, axis=1).mean():.2f} nN, max {np.abs(loads).max():.2f} nN.\n"
     )
 
-    _, t_table = timed(analytic._layer_table, Layer().nu)
-    _, t_uniform = timed(analytic._layer_uniform, Layer().nu)
+    _, t_table = timed(layer_kernel.correction_splines, Layer().nu)
+    _, t_uniform = timed(layer_kernel.correction_grid, Layer().nu)
     rows = {}
     for name, model in {
         "HalfSpace": HalfSpace(),

@@ -67,8 +67,8 @@ def breakdown(cell, eps: float) -> None:
     print(
         f"| {eps:g} | {t_couple:.1f} | {tm['regions']:.2f} | {tm['direct']:.2f} | "
         f"{tm['images']:.2f} | {tm['registration']:.1f} | {tm['traction']:.2f} | {total:.1f} | "
-        f"{tr['strain_energy_ratio']:.2f} | {tr['contractile_moment_ratio']:.2f} | "
-        f"{tr['total_force_ratio']:.2f} |"
+        f"{tr.strain_energy_ratio:.2f} | {tr.contractile_moment_ratio:.2f} | "
+        f"{tr.total_force_ratio:.2f} |"
     )
 
 

@@ -14,12 +14,11 @@ Examples
 
 from __future__ import annotations
 
-from . import build, io, law, materials, study, substrate, tfm, topology
+from . import build, experiment, io, law, materials, study, substrate, tfm, topology
 from .coupling import CoupledResult, couple
 from .relaxation import RelaxResult, relax
 from .topology import summary
-
-__version__ = "0.1.0"
+from .version import __version__
 
 __all__ = [
     "CoupledResult",
@@ -27,6 +26,7 @@ __all__ = [
     "__version__",
     "build",
     "couple",
+    "experiment",
     "io",
     "law",
     "materials",

@@ -114,10 +114,10 @@ def check_area_strains(values, name: str = "area_strains") -> tuple[float, ...]:
     --------
     >>> check_area_strains([0, 0.1])
     (0.0, 0.1)
-    >>> check_area_strains([0.1, 0.1])
+    >>> check_area_strains([0.1, 0.1])  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    cellase.errors.ParameterError: area_strains = [0.1, 0.1] repeats a load case
+    cellase.errors.ParameterError: area_strains = [0.1, 0.1] repeats a load case; ...
     """
     if isinstance(values, str | bytes) or not isinstance(
         values, Sequence | np.ndarray | int | float | np.number
@@ -128,7 +128,7 @@ def check_area_strains(values, name: str = "area_strains") -> tuple[float, ...]:
         raise ParameterError(f"{name} = {values!r}; expected a non-empty list of values > -1")
     eps = tuple(check_area_strain(v, f"{name}[{k}]") for k, v in enumerate(flat))
     if len(set(eps)) != len(eps):
-        raise ParameterError(f"{name} = {list(eps)} repeats a load case")
+        raise ParameterError(f"{name} = {list(eps)} repeats a load case; expected distinct values")
     return eps
 
 

@@ -141,9 +141,10 @@ def _cmd_tfm(args: argparse.Namespace) -> int:
         overrides=_parse_set(args.set),
         figures=not args.no_figures,
         workers=args.workers,
+        overwrite=args.overwrite,
         progress=not args.no_progress,
     )
-    return 0 if all(r["converged"] for r in table.rows) else 3
+    return 0 if all(r.converged for r in table.rows) else 3
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
@@ -154,6 +155,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
         out=args.out,
         workers=args.workers,
         scheduler=args.scheduler,
+        overwrite=args.overwrite,
         progress=not args.no_progress,
     )
     return 0
@@ -198,11 +200,16 @@ def build_parser() -> argparse.ArgumentParser:
         prog="cellase", description="Discrete network models of cells and virtual TFM."
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    pool = argparse.ArgumentParser(add_help=False)  # the options of the process-pool commands
+    pool = argparse.ArgumentParser(add_help=False)  # the options of the experiment commands
     pool.add_argument(
         "--workers", type=int, default=None, help="worker processes (default: all CPUs; 1: serial)"
     )
     pool.add_argument("--no-progress", action="store_true", help="no progress bar")
+    pool.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace an existing --out file that holds something else (default: refuse it)",
+    )
     p = sub.add_parser(
         "tfm",
         parents=[pool],
@@ -223,7 +230,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=[0.0, 0.1],
         help="substrate area strains (default: 0 0.1)",
     )
-    p.add_argument("--out", default="results.h5", help="HDF5 results file ('none': no file)")
+    p.add_argument(
+        "--out",
+        default="results.h5",
+        help="HDF5 results file ('none': no file; finished cases of the same job are kept)",
+    )
     p.add_argument("--marker-sets", type=int, default=3, help="marker sets per case (3)")
     p.add_argument("--method", default="monolithic", help="coupling: monolithic (default) or lm")
     p.add_argument(

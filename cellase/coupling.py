@@ -59,10 +59,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from .calculators import NetworkCalculator
 from .errors import ConvergenceError, ParameterError, TopologyError
-from .optimize import Newton, _factorize, _resolve_solver
+from .linalg import factorize
+from .optimize import CHOLMOD_MODE, Newton
 from .relaxation import fa_stretch, relax
 from .substrate.base import BoundSubstrate, SubstrateModel
 from .substrate.calculator import SubstrateCalculator
+from .substrate.linearized import LinearizedSubstrate
 
 __all__ = ["METHODS", "CoupledResult", "LinearizedSubstrate", "couple"]
 
@@ -196,44 +198,6 @@ class CoupledResult:
         """Substrate surface displacement [µm] at reference points (..., 2) in this state."""
         return self.substrate.surface_displacement(
             points, u=self.fa_displacements, include_prestretch=include_prestretch
-        )
-
-
-class LinearizedSubstrate(BoundSubstrate):
-    """The quadratic model of a bound substrate about FA displacements u₀.
-
-    ``f(u) = f(u₀) − K(u₀)(u − u₀)``, ``E(u) = E(u₀) − f(u₀)·(u − u₀) +
-    ½ (u − u₀)ᵀ K(u₀) (u − u₀)``: what the monolithic Newton sees of a
-    nonlinear substrate in one outer iteration.
-    """
-
-    linear = True
-
-    def __init__(self, base: BoundSubstrate, u0: ArrayLike):
-        self.model = base.model
-        self.positions = base.positions
-        self.angles = base.angles
-        self.prestretch = base.prestretch
-        self.base = base
-        self.u0 = base._vector(u0, "u0").copy()
-        self.f0 = base.forces(self.u0).ravel()
-        self.e0 = base.energy(self.u0)
-        self.k0 = base.stiffness(self.u0)
-
-    def forces(self, u):
-        du = self._vector(u, "u").ravel() - self.u0.ravel()
-        return (self.f0 - self.k0 @ du).reshape(-1, 2)
-
-    def stiffness(self, u=None):
-        return self.k0
-
-    def energy(self, u):
-        du = self._vector(u, "u").ravel() - self.u0.ravel()
-        return self.e0 - float(self.f0 @ du) + 0.5 * float(du @ (self.k0 @ du))
-
-    def surface_displacement(self, points, loads=None, *, u=None, include_prestretch=False):
-        return self.base.surface_displacement(
-            points, loads, u=u, include_prestretch=include_prestretch
         )
 
 
@@ -403,7 +367,7 @@ def _cell_tangent_blocks(work: Atoms, fa: NDArray, solver: str) -> NDArray:
     h_ii = h_ii + 1e-10 * scale * sp.identity(len(dof_i), format="csc")
     h_if = h[dof_i][:, dof_f].toarray()
     h_ff = h[dof_f][:, dof_f].toarray()
-    solve = _factorize(h_ii.tocsc(), _resolve_solver(solver), False)
+    solve = factorize(h_ii.tocsc(), solver, check_pd=False, cholmod_mode=CHOLMOD_MODE).solve
     x = solve(h_if)
     k = h_ff - h_if.T @ x
     m = len(fa)

@@ -37,3 +37,12 @@ class ConvergenceError(CellaseError, RuntimeError):
 
 class FileFormatError(CellaseError, ValueError):
     """A file is not a cellase network file, is damaged, or has an unknown format version."""
+
+
+class NotPositiveDefiniteError(CellaseError, ArithmeticError, RuntimeError):
+    """A matrix that should be symmetric positive definite is not (or is exactly singular).
+
+    An ``ArithmeticError`` (as the FE block's former private error) and a
+    ``RuntimeError`` (as SuperLU's "exactly singular"), so that existing
+    ``except`` clauses for either keep catching it.
+    """

@@ -11,45 +11,84 @@ the residual lingers while the rest has converged. :class:`Newton`'s local
 refinement relaxes those patches on their own once the residual is
 concentrated in them — 6× faster on a 20-cell monolayer, and what brings the
 203-cell monolayer under a minute. See :class:`Newton`.
+
+Calculators are recognised by what they provide, as in ASE (duck typing):
+Newton needs ``get_hessian(atoms, modified=...)`` (:func:`calc_hessian`;
+ASE's ``SumCalculator`` of such calculators too), and its local refinement
+needs a calculator that satisfies the :class:`SupportsLocalRefinement`
+protocol — ``bonds(atoms)``, ``convention_for(atoms)``, ``get_hessian`` and
+ASE ``parameters`` that rebuild it for a patch of the network on its own.
+:class:`cellase.calculators.NetworkCalculator` is one. The sparse solves go
+through :mod:`cellase.linalg` (backends ``"auto"``, ``"cholmod"``,
+``"superlu"``).
 """
 
 from __future__ import annotations
 
 import warnings
 from dataclasses import fields
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 from ase import Atoms
-from ase.constraints import FixAtoms, FixCartesian
+from ase.constraints import FixAtoms
 from ase.optimize.optimize import Optimizer
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import connected_components
 
-from .topology import Bonds, set_bonds
+from .linalg import NotPositiveDefiniteError, factorize, resolve_backend
+from .topology import Bonds, fixed_dof_mask, set_bonds
 
-__all__ = ["Newton", "calc_hessian", "fixed_dof_mask", "subnetwork"]
+__all__ = [
+    "Newton",
+    "SupportsLocalRefinement",
+    "calc_hessian",
+    "fixed_dof_mask",
+    "subnetwork",
+]
+
+#: CHOLMOD mode of Newton's factorisations: the supernodal LLᵀ fails on an
+#: indefinite matrix (which is how an indefinite exact Hessian is detected);
+#: the simplicial LDLᵀ would not.
+CHOLMOD_MODE = "supernodal"
 
 
-def fixed_dof_mask(atoms: Atoms) -> NDArray:
-    """Boolean (n, 2) mask of the in-plane DOFs held by the ASE constraints.
+@runtime_checkable
+class SupportsLocalRefinement(Protocol):
+    """What :class:`Newton`'s local refinement needs of a calculator (duck typing, as ASE).
 
-    Understands :class:`ase.constraints.FixAtoms` and
-    :class:`ase.constraints.FixCartesian`; any other constraint raises
-    ``NotImplementedError`` (Newton cannot honour it exactly).
+    The refinement cuts patches out of the network as Atoms of their own
+    (:func:`subnetwork`), gives each a fresh calculator of the same type
+    built from the calculator's ASE ``parameters`` (``type(calc)(**calc.parameters)``)
+    and relaxes it by a Newton of its own (energy, forces and the Hessian of
+    the patch). So a calculator qualifies when it provides, besides ASE's
+    energy and forces:
+
+    * ``bonds(atoms)``: the resolved :class:`~cellase.topology.Bonds` of the
+      network (the patches are grown along them and cut out of them);
+    * ``convention_for(atoms)``: the energy convention, given to the patches;
+    * ``get_hessian(atoms, modified=...)``: the sparse in-plane Hessian;
+    * ``parameters``: the keyword arguments that rebuild it.
+
+    :class:`cellase.calculators.NetworkCalculator` does; an ASE
+    ``SumCalculator`` (network + substrate) does not, so Newton takes only
+    global steps on it.
+
+    Examples
+    --------
+    >>> from cellase.calculators import NetworkCalculator
+    >>> isinstance(NetworkCalculator(), SupportsLocalRefinement)
+    True
     """
-    fixed = np.zeros((len(atoms), 3), bool)
-    for c in atoms.constraints:
-        if isinstance(c, FixAtoms):
-            fixed[c.index] = True
-        elif isinstance(c, FixCartesian):
-            fixed[c.index] |= np.asarray(c.mask, bool)
-        else:
-            raise NotImplementedError(
-                f"Newton supports FixAtoms and FixCartesian constraints, not {type(c).__name__}"
-            )
-    return fixed[:, :2]
+
+    parameters: Any
+
+    def bonds(self, atoms: Atoms) -> Bonds: ...
+
+    def convention_for(self, atoms: Atoms) -> str: ...
+
+    def get_hessian(self, atoms: Atoms | None = None, modified: bool = False) -> sp.spmatrix: ...
 
 
 def calc_hessian(calc, atoms: Atoms | None, modified: bool = False) -> sp.csr_matrix | None:
@@ -81,48 +120,6 @@ def calc_hessian(calc, atoms: Atoms | None, modified: bool = False) -> sp.csr_ma
         "cellase.calculators.NetworkCalculator (or an ASE SumCalculator of such), "
         f"got {type(calc).__name__}"
     )
-
-
-def _factorize(h: sp.csc_matrix, solver: str, require_pd: bool):
-    """A solve function for ``h``, or None if *require_pd* and ``h`` is not positive definite.
-
-    SuperLU with a symmetric ordering and diagonal pivoting keeps
-    ``P h Pᵀ = L U`` congruent to ``h``, so the signs of U's diagonal give
-    its inertia (Sylvester) at no extra cost.
-    """
-    if solver == "cholmod":
-        from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
-
-        try:
-            # LLᵀ (supernodal) fails on an indefinite matrix; the simplicial LDLᵀ would not
-            return cholesky(h, mode="supernodal")
-        except CholmodNotPositiveDefiniteError:
-            if require_pd:
-                return None
-            raise
-    try:
-        lu = spla.splu(
-            h, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
-        )
-    except RuntimeError:  # exactly singular
-        if require_pd:
-            return None
-        raise
-    if require_pd and np.any(lu.U.diagonal() <= 0):
-        return None
-    return lu.solve
-
-
-def _resolve_solver(solver: str) -> str:
-    if solver not in ("auto", "splu", "cholmod"):
-        raise ValueError(f"solver {solver!r} is not known; valid: 'auto', 'splu', 'cholmod'")
-    if solver == "auto":
-        try:
-            import sksparse.cholmod  # noqa: F401
-        except ImportError:
-            return "splu"
-        return "cholmod"
-    return solver
 
 
 def subnetwork(
@@ -212,13 +209,17 @@ class Newton(Optimizer):
     norm : {"max", "l2"}
         Convergence test of ``run(fmax)``: ASE's largest per-atom force
         (default) or the 2-norm of all free forces (LAMMPS' ``ftol``).
-    solver : {"auto", "splu", "cholmod"}
-        Sparse direct solver; "auto" uses CHOLMOD where scikit-sparse is
-        installed, else SciPy's SuperLU.
+    solver : {"auto", "cholmod", "superlu"}
+        Sparse direct solver (:mod:`cellase.linalg`; ``"splu"`` is accepted
+        for ``"superlu"``); "auto" uses CHOLMOD where scikit-sparse is
+        installed, else SciPy's SuperLU. Resolved once: :attr:`solver` is
+        ``"cholmod"`` or ``"superlu"``.
     localize : {"auto", True, False}
         Local refinement (default "auto": on where supported, i.e. with a
-        :class:`~cellase.calculators.NetworkCalculator` and ``FixAtoms``
-        constraints). Once the residual is concentrated — the nodes that
+        calculator satisfying :class:`SupportsLocalRefinement`, such as
+        :class:`~cellase.calculators.NetworkCalculator`, and ``FixAtoms``
+        constraints; True raises ``ValueError`` where it is not supported).
+        Once the residual is concentrated — the nodes that
         carry all but ``(local_eta · fmax)²`` of the squared force norm, grown
         by ``local_rings`` bond rings, are at most ``local_fraction`` of the
         free nodes — a step relaxes each connected patch of that region as a
@@ -234,6 +235,8 @@ class Newton(Optimizer):
 
     Attributes
     ----------
+    solver : str
+        The sparse backend used, ``"cholmod"`` or ``"superlu"``.
     n_factorizations : int
         Sparse factorisations so far (an attempt with the exact Hessian that
         turned out indefinite counts too).
@@ -284,7 +287,7 @@ class Newton(Optimizer):
         self.shift = float(shift)
         self.modified = bool(modified)
         self.norm = norm
-        self.solver = _resolve_solver(solver)
+        self.solver = resolve_backend(solver)
         self.n_factorizations = 0
         self.n_evaluations = 0
         self.n_modified = 0
@@ -311,13 +314,15 @@ class Newton(Optimizer):
         self.localize = self._localizable(atoms, fixed, localize)
 
     def _localizable(self, atoms: Atoms, fixed: NDArray, localize: bool | str) -> bool:
-        from .calculators.network import NetworkCalculator
-
         if localize is False:
             return False
         why = None
-        if type(atoms.calc) is not NetworkCalculator:
-            why = f"needs a NetworkCalculator, not {type(atoms.calc).__name__}"
+        if not isinstance(atoms.calc, SupportsLocalRefinement):
+            why = (
+                "needs a calculator with bonds(), convention_for(), get_hessian() and "
+                "parameters (SupportsLocalRefinement, e.g. a NetworkCalculator), "
+                f"not {type(atoms.calc).__name__}"
+            )
         elif np.any(fixed[:, 0] != fixed[:, 1]):
             why = "needs whole nodes held (FixAtoms), not single coordinates"
         if why is not None:
@@ -388,13 +393,23 @@ class Newton(Optimizer):
         if self.modified and not self._skip_exact:
             # exact Hessian first: it converges quadratically near the minimum, where it is PD;
             # the modified one (PSD everywhere) would converge only linearly on soft modes
-            solve = _factorize(self._shifted_hessian(False), self.solver, require_pd=True)
+            try:
+                solve = factorize(
+                    self._shifted_hessian(False), self.solver, cholmod_mode=CHOLMOD_MODE
+                ).solve
+            except NotPositiveDefiniteError:
+                solve = None
             self.n_factorizations += 1
             self._skip_exact = solve is None
         elif self._skip_exact:
             self._skip_exact = False
         if solve is None:
-            solve = _factorize(self._shifted_hessian(self.modified), self.solver, False)
+            solve = factorize(
+                self._shifted_hessian(self.modified),
+                self.solver,
+                check_pd=False,
+                cholmod_mode=CHOLMOD_MODE,
+            ).solve
             self.n_factorizations += 1
             self.n_modified += 1
         return solve(f)
@@ -504,7 +519,7 @@ class Newton(Optimizer):
             nodes = np.concatenate([ends[inside], ends[~inside]])
             n_in = int(inside.sum())
             sub = subnetwork(pos, pb, nodes, n_in, conv)
-            sub.calc = type(calc)(**calc.parameters)
+            sub.calc = type(calc)(**calc.parameters)  # see SupportsLocalRefinement
             opt = Newton(
                 sub,
                 maxstep=self.maxstep,

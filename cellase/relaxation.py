@@ -14,6 +14,7 @@ from ase.constraints import FixAtoms
 from numpy.typing import NDArray
 
 from .calculators import NetworkCalculator
+from .checks import check_area_strain
 from .errors import ConvergenceError, ParameterError, TopologyError
 from .optimize import Newton
 from .topology import get_topology
@@ -125,10 +126,7 @@ class RelaxResult:
 
 def fa_stretch(area_strain: float) -> float:
     """Linear stretch ``√(1 + ε_A)`` of an equibiaxial area strain ε_A."""
-    eps = float(area_strain)
-    if not math.isfinite(eps) or eps <= -1.0:
-        raise ParameterError(f"area_strain = {area_strain!r} must be a finite number > -1")
-    return math.sqrt(1.0 + eps)
+    return math.sqrt(1.0 + check_area_strain(area_strain))
 
 
 def prepare(atoms: Atoms, area_strain: float = 0.0, fixed_edge: bool = False) -> Atoms:

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 from ase import Atoms
+from ase.constraints import FixAtoms, FixCartesian
 from numpy.typing import ArrayLike, NDArray
 
 from .errors import TopologyError
@@ -53,6 +54,7 @@ __all__ = [
     "Bonds",
     "Topology",
     "ensure_node_arrays",
+    "fixed_dof_mask",
     "format_summary",
     "get_bonds",
     "get_topology",
@@ -426,3 +428,43 @@ def format_summary(info: Mapping[str, Any]) -> str:
 
 # keep the field list honest if Topology changes
 assert {f.name for f in fields(Topology)} == set(Topology.DTYPES)
+
+
+def fixed_dof_mask(atoms: Atoms) -> NDArray[np.bool_]:
+    """Boolean (n, 2) mask of the in-plane DOFs held by the ASE constraints.
+
+    Understands :class:`ase.constraints.FixAtoms` and
+    :class:`ase.constraints.FixCartesian`; any other constraint raises
+    ``NotImplementedError`` (the Newton relaxation and the LAMMPS minimisers
+    cannot honour it exactly).
+
+    Parameters
+    ----------
+    atoms : ase.Atoms
+        The network with its constraints.
+
+    Returns
+    -------
+    ndarray of bool, shape (n, 2)
+        True where the x (column 0) or y (column 1) coordinate of a node is held.
+
+    Examples
+    --------
+    >>> from ase import Atoms
+    >>> from ase.constraints import FixAtoms, FixCartesian
+    >>> atoms = Atoms(positions=[[0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    >>> atoms.set_constraint([FixAtoms(indices=[0]), FixCartesian(2, mask=(False, True, False))])
+    >>> fixed_dof_mask(atoms).tolist()
+    [[True, True], [False, False], [False, True]]
+    """
+    fixed = np.zeros((len(atoms), 3), bool)
+    for c in atoms.constraints:
+        if isinstance(c, FixAtoms):
+            fixed[c.index] = True
+        elif isinstance(c, FixCartesian):
+            fixed[c.index] |= np.asarray(c.mask, bool)
+        else:
+            raise NotImplementedError(
+                f"Newton supports FixAtoms and FixCartesian constraints, not {type(c).__name__}"
+            )
+    return fixed[:, :2]

@@ -11,6 +11,7 @@ import scipy.sparse as sp
 from skfem import Basis, BilinearForm, ElementHex1, ElementVectorH1, MeshHex
 from skfem.helpers import ddot, sym_grad, trace
 
+from cellase import linalg
 from cellase.errors import GeometryError, ParameterError
 from cellase.substrate import FEBlock, Layer, fem
 from cellase.substrate.neohookean import NeoHookeanBoxes
@@ -47,7 +48,7 @@ def test_kernel_matches_scikit_fem():
     centre = (np.full((3, 1), 0.5), np.ones(1))
     k = dev.assemble(Basis(m, e, intorder=3)) + vol.assemble(Basis(m, e, quadrature=centre))
     perm = Basis(m, e).nodal_dofs.T.ravel()  # DOF 3 node + comp -> scikit-fem's
-    mine = fem._assemble(m.p, m.t, MU, KAPPA)
+    mine = fem.assemble_stiffness(m.p, m.t, MU, KAPPA)
     assert abs(k[perm][:, perm] - mine).max() < 1e-12 * abs(mine).max()
 
 
@@ -87,7 +88,7 @@ def test_forces_are_the_patch_reactions(single):
     assert np.isclose(single.energy(u), 0.5 * u.ravel() @ single.stiffness() @ u.ravel())
     field = single.displacement_field(u)  # (3, n_nodes)
     m = single.model
-    kfull = fem._assemble(single.p, single.t, m.mu, m.kappa)
+    kfull = fem.assemble_stiffness(single.p, single.t, m.mu, m.kappa)
     r = (kfull @ field.T.ravel()).reshape(-1, 3)
     p = single.p
     rel = p[:2].T - single.positions[0]
@@ -138,16 +139,37 @@ def test_spd_solver_detects_indefinite(backend):
     a = (a + a.T).tocsc()
     lam = np.linalg.eigvalsh(a.toarray())
     spd = (a + (0.5 - lam[0]) * sp.identity(200)).tocsc()  # smallest eigenvalue 0.5
-    x = fem._SPDSolver(spd, backend).solve(np.ones(200))
+    x = linalg.factorize(spd, backend).solve(np.ones(200))
     assert np.allclose(spd @ x, 1.0)
     indefinite = (a - np.median(lam) * sp.identity(200)).tocsc()  # half its eigenvalues < 0
-    with pytest.raises(fem._NotPositiveDefinite):
-        fem._SPDSolver(indefinite, backend)
+    with pytest.raises(linalg.NotPositiveDefiniteError):
+        linalg.factorize(indefinite, backend)
     one_negative = (a - 0.5 * (lam[0] + lam[1]) * sp.identity(200)).tocsc()
-    with pytest.raises(fem._NotPositiveDefinite):
-        fem._SPDSolver(one_negative, backend)
+    with pytest.raises(linalg.NotPositiveDefiniteError):
+        linalg.factorize(one_negative, backend)
     if backend == "superlu":  # the linear material skips the test (CHOLMOD always makes it)
-        fem._SPDSolver(indefinite, backend, check_pd=False)
+        linalg.factorize(indefinite, backend, check_pd=False)
+
+
+def test_spd_solver_vocabulary():
+    """One backend vocabulary ("splu" kept as an alias), one error for a bad name."""
+    spd = sp.csc_matrix(np.array([[4.0, 1.0], [1.0, 3.0]]))
+    assert linalg.factorize(spd, "splu").backend == "superlu"
+    assert linalg.resolve_backend("auto") == ("cholmod" if linalg.HAVE_CHOLMOD else "superlu")
+    with pytest.raises(ParameterError, match=r"'lu' is not known; valid: 'auto', 'cholmod'"):
+        linalg.factorize(spd, "lu")
+    with pytest.raises(ParameterError, match="solver = 'lu' is not known"):
+        FEBlock(solver="lu")
+    assert FEBlock(solver="splu").solver == "superlu"
+    if not linalg.HAVE_CHOLMOD:
+        with pytest.raises(ParameterError, match="needs scikit-sparse"):
+            linalg.resolve_backend("cholmod")
+    # catchable as the FE block's former ArithmeticError and SuperLU's RuntimeError
+    assert issubclass(linalg.NotPositiveDefiniteError, ArithmeticError)
+    assert issubclass(linalg.NotPositiveDefiniteError, RuntimeError)
+    singular = sp.csc_matrix(np.array([[1.0, 0.0], [0.0, 0.0]]))
+    with pytest.raises(linalg.NotPositiveDefiniteError, match="singular"):
+        linalg.factorize(singular, "superlu", check_pd=False)
 
 
 def test_far_fas_decouple_and_match_layer():
@@ -199,7 +221,7 @@ def test_octree_block_reactions_balance():
     u = np.array([[0.1, -0.05], [-0.02, 0.08]])
     f = sub.forces(u)
     field = sub.displacement_field(u)
-    kfull = fem._assemble(sub.p, sub.t, sub.model.mu, sub.model.kappa)
+    kfull = fem.assemble_stiffness(sub.p, sub.t, sub.model.mu, sub.model.kappa)
     r_red = sub._prol.T @ (kfull @ field.T.ravel())  # residual on the reduced unknowns
     assert np.abs(r_red[: sub._n_i]).max() < 1e-8 * np.abs(f).max()
     assert np.allclose(r_red[sub._n_i :].reshape(-1, 2), -f, rtol=1e-8)
@@ -240,7 +262,7 @@ def test_neohookean_element_derivatives():
     h = nh.hessian(d).toarray()
     assert np.abs(h - h_fd).max() < 1e-8 * np.abs(h).max()
     assert np.abs(h - h.T).max() < 1e-12 * np.abs(h).max()
-    lin = fem._assemble(m.p, m.t, MU, KAPPA).toarray()
+    lin = fem.assemble_stiffness(m.p, m.t, MU, KAPPA).toarray()
     assert np.abs(nh.hessian(0 * d).toarray() - lin).max() < 1e-12 * np.abs(lin).max()
     inverted = np.zeros_like(d)
     inverted[2::3] = -3.0 * (m.p[2] + 2.0)  # squash every element through itself

@@ -18,6 +18,7 @@ from ase.constraints import FixAtoms, FixCartesian, FixConstraint
 
 from cellase import io
 from cellase.errors import GeometryError, ParameterError, TopologyError
+from cellase.io.hdf5 import h5name
 from cellase.materials import FIBRE_CLASSES, NODE_KINDS
 from cellase.topology import TOPOLOGY_KEY, get_bonds, get_topology, set_bonds
 
@@ -202,7 +203,7 @@ def test_file_layout(tmp_path):
         assert f.attrs["cellase_format"] == 1 == io.FORMAT_VERSION
         assert f.attrs["n_atoms"] == 10
         assert json.loads(f.attrs["info_keys"]) == list(atoms.info)
-        assert list(f["arrays"]) == [io._h5name(k) for k in atoms.arrays]
+        assert list(f["arrays"]) == [h5name(k) for k in atoms.arrays]
         assert f["arrays/node_id"].dtype == np.int64
         assert f["arrays/fa"].dtype == bool
         assert f["topology"].attrs["n_bonds"] == 12
@@ -249,20 +250,31 @@ def test_atomic_write_leaves_no_temp_file_and_overwrites(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["net.h5", "new.h5"]
 
 
-def test_interrupted_write_keeps_old_file(tmp_path, monkeypatch):
+@pytest.mark.parametrize("stage", ["written", "synced"])
+def test_interrupted_write_keeps_old_file(tmp_path, monkeypatch, stage):
     old = make_network(8, n=10, m=9)
     p = tmp_path / "net.h5"
     io.write(p, old)
 
-    real = io._write_plan
+    if stage == "written":
+        real_exit = h5py.File.__exit__
 
-    def crash(group, atoms, plan):
-        real(group, atoms, plan)  # the temp file is fully written ...
-        raise KeyboardInterrupt  # ... and then the process is interrupted
+        def crash(self, *exc):
+            real_exit(self, *exc)  # the temp file is fully written and closed ...
+            raise KeyboardInterrupt  # ... and then the process is interrupted
 
-    monkeypatch.setattr(io, "_write_plan", crash)
-    with pytest.raises(KeyboardInterrupt):
-        io.write(p, make_network(9))
+        owner, name = h5py.File, "__exit__"
+    else:
+
+        def crash(src, dst):  # ... even once it is on disk, just before it replaces *p*
+            raise KeyboardInterrupt
+
+        owner, name = os, "replace"
+
+    with monkeypatch.context() as m:
+        m.setattr(owner, name, crash)
+        with pytest.raises(KeyboardInterrupt):
+            io.write(p, make_network(9))
     assert os.listdir(tmp_path) == ["net.h5"]
     assert_same_network(old, io.read(p))
 

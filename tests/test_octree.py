@@ -212,7 +212,7 @@ def test_constrained_field_is_continuous(small):
 def test_elastic_patch_test(small):
     m = small
     mu, kappa = 2.332, 100.0
-    k = fem._assemble(m.p, m.t, mu, kappa)
+    k = fem.assemble_stiffness(m.p, m.t, mu, kappa)
     pp = m.dof_prolongation()
     assert (pp - sp.kron(m.prolongation, sp.identity(3))).nnz == 0
     kr = sp.csr_matrix(pp.T @ k @ pp)

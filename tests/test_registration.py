@@ -17,9 +17,10 @@ import pytest
 from scipy.integrate import trapezoid
 
 from cellase.errors import FileFormatError, ParameterError
-from cellase.tfm import registration as reg
 from cellase.tfm.bspline import BSplineGrid, bspline3, local_weights
 from cellase.tfm.images import load_image, render_spots, save_image, to_uint16
+from cellase.tfm.levels import Level
+from cellase.tfm.pyramid import CubicImage, level_shape, resample
 from cellase.tfm.registration import (
     RegistrationResult,
     bending_matrix,
@@ -320,7 +321,7 @@ def test_uint16_and_file_round_trip(tmp_path):
 def test_cubic_interpolant_is_exact_and_differentiable():
     rng = np.random.default_rng(9)
     img = rng.random((23, 31))
-    ci = reg._CubicImage(img)
+    ci = CubicImage(img)
     yy, xx = np.mgrid[0:23, 0:31].astype(float)
     v, dx, dy = ci(xx.ravel(), yy.ravel())
     assert np.allclose(v.reshape(23, 31), img, atol=1e-12)  # interpolation, edges included
@@ -367,11 +368,11 @@ def test_level_objective_gradient_with_regularisation_and_consistency(small_pair
     shape, (ref, dfm) = small_pair
     lev = (2, 3)
     s = 1.5
-    small = reg._level_shape(shape, s)
+    small = level_shape(shape, s)
     scale = tuple((n - 1) / (k - 1) for n, k in zip(shape, small, strict=True))
-    images = (reg._resample(ref, small, 0.75), reg._resample(dfm, small, 0.75))
+    images = (resample(ref, small, 0.75), resample(dfm, small, 0.75))
     grid, full = BSplineGrid(small, lev), BSplineGrid(shape, lev)
-    level = reg._Level(images, None, grid, full, scale, (0.7, 30.0, 20.0), bending=0.5)
+    level = Level(images, None, grid, full, scale, (0.7, 30.0, 20.0), bending=0.5)
     rng = np.random.default_rng(12)
     z = 0.8 * rng.normal(size=level.size)
     f0, _, states = level.value(z)

@@ -137,6 +137,28 @@ def test_newton_honours_fixatoms_on_a_random_network():
     assert np.all(atoms.positions[:, 2] == 0.0)
 
 
+def test_newton_solver_names_and_local_refinement_protocol(cell):
+    """Newton's backend vocabulary (cellase.linalg) and the duck-typed local refinement."""
+    from ase.calculators.mixing import SumCalculator
+
+    from cellase.optimize import SupportsLocalRefinement
+
+    atoms = cell.copy()
+    atoms.calc = NetworkCalculator()
+    atoms.set_constraint(FixAtoms(mask=atoms.arrays["fa"]))
+    assert Newton(atoms, solver="splu").solver == "superlu"  # the old spelling still works
+    with pytest.raises(ParameterError, match="solver = 'lu' is not known; valid: 'auto'"):
+        Newton(atoms, solver="lu")
+    assert isinstance(atoms.calc, SupportsLocalRefinement)
+    assert Newton(atoms).localize
+    summed = cell.copy()
+    summed.calc = SumCalculator([NetworkCalculator()])
+    assert not isinstance(summed.calc, SupportsLocalRefinement)
+    assert not Newton(summed).localize
+    with pytest.raises(ValueError, match="SupportsLocalRefinement"):
+        Newton(summed, localize=True)
+
+
 def test_printed_convention_changes_forces(cell):
     fs = cellase.relax(cell, fmax=1e-6)
     pr = cellase.relax(cell, fmax=1e-6, convention="printed")

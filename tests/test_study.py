@@ -140,9 +140,9 @@ def test_cov_sampling_statistics():
 def test_cov_draw_is_reproducible_and_case_independent():
     s = Study.from_mapping({"cells": 1, "variants": {"v": {"cov": {"ventral_sf": 0.3}}}})
     runs = [r for r in s.runs() if r.variant.name == "v"]
-    from cellase.study import _cov_seed
+    from cellase.study import cov_seed
 
-    assert len(runs) == 2 and _cov_seed(runs[0]).entropy == _cov_seed(runs[1]).entropy
+    assert len(runs) == 2 and cov_seed(runs[0]).entropy == cov_seed(runs[1]).entropy
 
 
 # -- running ---------------------------------------------------------------------------
@@ -305,8 +305,8 @@ def test_process_pool_and_dask_give_identical_results(tmp_path):
         for col in ("R_cell", "delta_eps_A_direct", "mean_fa_force", "strain_energy"):
             assert a[k][col] == b[k][col], (k, col)
     for rec in serial:  # and both equal the in-process run, bit for bit
-        v, cell, eps = rec["row"]["variant"], rec["row"]["cell"], rec["row"]["area_strain"]
-        assert rec["row"]["delta_eps_A_direct"] == a[(v, cell, eps)]["delta_eps_A_direct"]
+        v, cell, eps = rec.row.variant, rec.row.cell, rec.row.area_strain
+        assert rec.row.delta_eps_A_direct == a[(v, cell, eps)]["delta_eps_A_direct"]
     with h5py.File(tmp_path / "pool.h5") as f:
         pids = {int(g.attrs["pid"]) for g in _groups(f)}
     assert os.getpid() not in pids  # the pool really ran elsewhere

@@ -28,7 +28,8 @@ from cellase.substrate import (
     orientation_angles,
     patch_self_compliance,
 )
-from cellase.substrate import analytic as an
+from cellase.substrate.layer_kernel import correction_spectra, correction_splines
+from cellase.substrate.patches import chord_field, pair_compliance
 
 MU, NU = 2.332, 0.4993
 A, B = 1.0, 0.5
@@ -169,11 +170,11 @@ def test_self_compliance_closed_form_vs_covariogram_integral():
 
 def test_overlapping_patches_vs_covariogram_integral():
     shift = np.array([1.3 * np.cos(0.4), 1.3 * np.sin(0.4)])  # 1.3 µm apart, overlapping
-    got = an._pair_line(np.zeros((1, 2)), np.zeros(1), shift[None], np.zeros(1), A, B, MU, NU)[0]
+    got = pair_compliance(np.zeros((1, 2)), np.zeros(1), shift[None], np.zeros(1), A, B, MU, NU)[0]
     ref = covariogram_compliance(0, 0, shift, tol=1e-6)
     assert got[0, 0] == pytest.approx(ref, rel=2e-5)
     # at zero distance the pair formula reproduces the self term
-    zero = an._pair_line(
+    zero = pair_compliance(
         np.zeros((1, 2)), np.zeros(1), np.zeros((1, 2)), np.zeros(1), A, B, MU, NU
     )
     np.testing.assert_allclose(zero[0], patch_self_compliance(A, B, MU, NU), atol=1e-15)
@@ -189,7 +190,7 @@ def test_separated_patches_vs_gauss_product_rule():
         r[..., None, None] ** 3
     )
     ref = np.einsum("p,q,pqij->ij", w1, w2, g) / (2 * np.pi * MU)
-    got = an._pair_line(c1[None], np.array([t1]), c2[None], np.array([t2]), A, B, MU, NU)[0]
+    got = pair_compliance(c1[None], np.array([t1]), c2[None], np.array([t2]), A, B, MU, NU)[0]
     np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5 * np.abs(ref).max())
 
 
@@ -220,7 +221,7 @@ def test_patch_field_vs_polar_quadrature(where):
             0, 2 * np.pi, limit=400, epsabs=1e-12,
         )[0] / (np.pi * A * B)  # fmt: skip
     ref[1, 0] = ref[0, 1]
-    got = an._chord_field(x[None], c[None], np.array([angle]), A, B, MU, NU)[0]
+    got = chord_field(x[None], c[None], np.array([angle]), A, B, MU, NU)[0]
     np.testing.assert_allclose(got, ref, atol=1e-8 * np.abs(ref).max())
 
 
@@ -331,25 +332,27 @@ def navier_layer(k, h, nu, mu=1.0):
 @pytest.mark.parametrize("nu", [0.0, 0.3, 0.49])
 def test_layer_fourier_kernel_is_the_navier_solution(nu):
     for q in (0.05, 0.5, 1.0, 2.0, 5.0):
-        f0, f2 = an._layer_f(np.array([q]), nu)
+        f0, f2 = correction_spectra(np.array([q]), nu)
         # A μk = (1 − ν) + (f₀ + f₂)/2, B μk = 1 + (f₀ − f₂)/2 (μ = 1, h = 1, k = q)
         lon, tra = navier_layer(q, 1.0, nu)
         assert ((1 - nu) + 0.5 * (f0[0] + f2[0])) / q == pytest.approx(lon, rel=1e-9)
         assert (1 + 0.5 * (f0[0] - f2[0])) / q == pytest.approx(tra, rel=1e-12)
     # kh → ∞: the half-space kernel 2(1+ν)/(E k³)[k²δ − ν kk], i.e. no correction
-    assert np.abs(an._layer_f(np.array([40.0]), nu)).max() < 1e-30
+    assert np.abs(correction_spectra(np.array([40.0]), nu)).max() < 1e-30
 
 
 def test_layer_correction_vs_direct_hankel_quadrature():
     nu = 0.4993
-    s0, s2 = an._layer_table(nu)
+    s0, s2 = correction_splines(nu)
     for rho in (0.0, 0.4, 1.0, 3.0):
         f0 = integrate.quad(
-            lambda q, rho=rho: an._layer_f(np.array([q]), nu)[0][0] * special.j0(q * rho), 0, 60,
+            lambda q, rho=rho: correction_spectra(np.array([q]), nu)[0][0] * special.j0(q * rho),
+            0, 60,
             limit=400, epsabs=1e-13,
         )[0]  # fmt: skip
         f2 = integrate.quad(
-            lambda q, rho=rho: an._layer_f(np.array([q]), nu)[1][0] * special.jv(2, q * rho),
+            lambda q, rho=rho: correction_spectra(np.array([q]), nu)[1][0]
+            * special.jv(2, q * rho),
             0, 60,
             limit=400, epsabs=1e-13,
         )[0]  # fmt: skip

@@ -300,6 +300,6 @@ def test_run_bad_input():
 
 
 def test_layer_default_substrate():
-    from cellase.tfm.job import make_substrate
+    from cellase.experiment import make_substrate
 
     assert isinstance(make_substrate("layer"), Layer)

@@ -73,7 +73,7 @@ def main(
             "delta_eps_A_sets": tfm.delta_eps_A_sets,
             "delta_eps_A_direct": tfm.delta_eps_A_direct,
             "registration_error_um": tfm.registration_error_um,
-            "traction": tfm.traction,
+            "traction": tfm.traction.as_dict(),
             "timings": tfm.timings,
         }
         print(
@@ -84,8 +84,8 @@ def main(
         )
         t = tfm.traction
         print(
-            f"      FTTC/true: strain energy {t['strain_energy_ratio']:.2f}, contractile "
-            f"moment {t['contractile_moment_ratio']:.2f}, total force {t['total_force_ratio']:.2f}"
+            f"      FTTC/true: strain energy {t.strain_energy_ratio:.2f}, contractile "
+            f"moment {t.contractile_moment_ratio:.2f}, total force {t.total_force_ratio:.2f}"
         )
         tag = f"{round(100 * eps):02d}"
         for name, image in zip(("reference", "deformed"), tfm.images, strict=True):

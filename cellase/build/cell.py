@@ -4,7 +4,10 @@
 :func:`cell_network` is the per-polygon core (arrays only) that monolayer
 builders reuse. All lengths are in µm, areas in µm².
 
-Construction, in the order the random numbers are drawn:
+Construction, in the order the random numbers are drawn (the pieces live
+beside this module: the outline in :mod:`cellase.build.shape`, the cortex in
+:mod:`cellase.build.cortex`, the FAs and SFs in :mod:`cellase.build.fibres`;
+this module assembles them):
 
 1. **Membrane polygon** (``membrane.polygon``): explicit vertices (validated:
    simple, strictly convex, either orientation, stored CCW), or ``"random"``:
@@ -25,7 +28,8 @@ Construction, in the order the random numbers are drawn:
    ``nuclear_segment_length`` (nuclear-membrane ring), and
    ``n_nuclear_actin`` chords join random distinct, non-adjacent pairs.
 4. **Cortex**: Poisson-disc seeds (radius ``poisson_radius``) over the
-   polygon's bounding box plus :data:`CORTEX_MARGIN_RADII` radii, their
+   polygon's bounding box plus
+   :data:`~cellase.build.cortex.CORTEX_MARGIN_RADII` radii, their
    Voronoi diagram clipped to the polygon; each crossing of a Voronoi edge
    with the membrane is a membrane connection point. Membrane nodes (polygon
    vertices and connection points) are joined along the boundary by membrane
@@ -63,8 +67,6 @@ Every bond's ``r0`` is its built length (the network is stress-free at
 
 from __future__ import annotations
 
-import heapq
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from os import PathLike
@@ -75,24 +77,21 @@ from ase import Atoms
 from numpy.typing import ArrayLike, NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import Voronoi
 
 from ..errors import GeometryError
 from ..materials import FIBRE_CLASSES, Parameters, fibre_code, load_params, node_kind_code
 from ..topology import set_bonds
-from .geometry import (
-    Ellipse,
-    boundary_position,
-    clip_segments,
-    convex_hull,
-    point_segment_distance,
-    points_in_convex_polygon,
-    polygon_area,
-    polygon_centroid,
-    sample_in_convex_polygon,
-    validate_convex_polygon,
+from .cortex import build_cortex
+from .fibres import choose_focal_adhesions, choose_stress_fibres
+from .geometry import Ellipse, polygon_centroid, validate_convex_polygon
+from .shape import (
+    MAX_POLYGON_ATTEMPTS,
+    draw_polygon,
+    nuclear_chords,
+    place_nucleus,
+    polygon_failure,
+    random_polygon,
 )
-from .sampling import poisson_disc
 
 __all__ = [
     "CellNetwork",
@@ -103,22 +102,6 @@ __all__ = [
     "random_polygon",
     "set_class_bonds",
 ]
-
-#: Random polygons drawn before giving up (a random hexagon is in convex
-#: position with probability ~0.12 and must also be large enough).
-MAX_POLYGON_ATTEMPTS = 10_000
-
-#: Draws of random nucleus axes/angle tried before a polygon is declared too
-#: small for the nucleus.
-MAX_NUCLEUS_ATTEMPTS = 50
-
-#: Margin of the Poisson-disc seed box around the polygon's bounding box, in
-#: Poisson radii: enough that every Voronoi edge near the polygon is finite.
-CORTEX_MARGIN_RADII = 4.0
-
-#: Bonds shorter than this are contracted even when ``min_fibre_length`` is 0
-#: (coincident Voronoi vertices; never seen in practice) [µm].
-DEGENERATE_BOND_LENGTH = 1e-6
 
 #: Anything :func:`cellase.materials.load_params` accepts.
 ParamsLike: TypeAlias = Parameters | Mapping[str, Any] | str | PathLike | None
@@ -188,414 +171,8 @@ class CellNetwork:
 
 
 # --------------------------------------------------------------------------
-# membrane polygon and nucleus
-# --------------------------------------------------------------------------
-
-
-def _draw_polygon(params: Parameters, rng: np.random.Generator) -> NDArray[np.float64] | None:
-    """One random polygon draw, or None if it is rejected."""
-    n = params["membrane.n_vertices"]
-    pts = rng.random((n, 2)) * params["membrane.polygon_box"]
-    hull = convex_hull(pts)
-    if len(hull) != n:
-        return None
-    poly = pts[hull]
-    if polygon_area(poly) < params["membrane.min_cell_area"]:
-        return None
-    return poly
-
-
-def random_polygon(params: Parameters, rng: np.random.Generator) -> NDArray[np.float64]:
-    """Random convex membrane polygon (SPEC §1) [µm].
-
-    ``n_vertices`` points uniform in ``[0, polygon_box]²``, redrawn until all
-    are vertices of their convex hull and the hull has area at least
-    ``min_cell_area``.
-
-    Parameters
-    ----------
-    params : Parameters
-        Uses ``membrane.n_vertices``, ``membrane.polygon_box``,
-        ``membrane.min_cell_area``.
-    rng : numpy.random.Generator
-
-    Returns
-    -------
-    ndarray, shape (n_vertices, 2)
-        CCW vertices, in the box frame.
-
-    Raises
-    ------
-    GeometryError
-        No acceptable polygon in :data:`MAX_POLYGON_ATTEMPTS` draws.
-    """
-    for _ in range(MAX_POLYGON_ATTEMPTS):
-        poly = _draw_polygon(params, rng)
-        if poly is not None:
-            return poly
-    raise _polygon_failure(params)
-
-
-def _polygon_failure(params: Parameters) -> GeometryError:
-    return GeometryError(
-        f"no random polygon of {params['membrane.n_vertices']} vertices in convex position "
-        f"with area >= min_cell_area = {params['membrane.min_cell_area']:g} µm² (box "
-        f"{params['membrane.polygon_box']:g} µm) in {MAX_POLYGON_ATTEMPTS} draws; lower "
-        "min_cell_area or n_vertices"
-    )
-
-
-def place_nucleus(
-    polygon: NDArray[np.float64],
-    params: Parameters,
-    rng: np.random.Generator,
-    frame_origin: tuple[float, float] | NDArray[np.float64] = (0.0, 0.0),
-) -> Ellipse:
-    """Draw the nucleus ellipse inside a convex polygon (SPEC §1).
-
-    Parameters
-    ----------
-    polygon : ndarray, shape (k, 2)
-        CCW convex membrane polygon in the working frame [µm].
-    params : Parameters
-        Uses the ``nucleus`` section.
-    rng : numpy.random.Generator
-    frame_origin : (2,) array_like, optional
-        Position of the working frame's origin in the input frame [µm]: an
-        explicit ``nucleus.centre`` (input frame) becomes ``centre -
-        frame_origin``.
-
-    Returns
-    -------
-    Ellipse
-        In the working frame.
-
-    Raises
-    ------
-    GeometryError
-        "nucleus outside the cell": an explicit centre/axes/angle leaves less
-        than ``nucleus_clearance`` between nucleus and membrane, or no random
-        position fits in :data:`MAX_NUCLEUS_ATTEMPTS` draws of the random
-        axes/angle.
-    """
-    centre = params["nucleus.centre"]
-    angle = params["nucleus.angle_deg"]
-    clearance = params["nucleus.nucleus_clearance"]
-    major_range = params["nucleus.semi_major_range"]
-    minor_range = params["nucleus.semi_minor_range"]
-    fixed = angle != "random" and major_range[0] == major_range[1]
-    fixed = fixed and minor_range[0] == minor_range[1]
-    attempts = 1 if fixed else MAX_NUCLEUS_ATTEMPTS
-    for _ in range(attempts):
-        a = rng.uniform(*major_range)
-        b = rng.uniform(*minor_range)
-        a, b = max(a, b), min(a, b)
-        theta = rng.uniform(0.0, 180.0) if angle == "random" else float(angle)
-        if centre == "random":
-            region = Ellipse((0.0, 0.0), a, b, theta).centre_region(polygon, clearance)
-            if len(region) >= 3 and polygon_area(region) > 0.0:
-                c = sample_in_convex_polygon(region, rng)
-                return Ellipse((float(c[0]), float(c[1])), a, b, theta)
-        else:
-            c = np.asarray(centre, dtype=float) - np.asarray(frame_origin, dtype=float)
-            ell = Ellipse((float(c[0]), float(c[1])), a, b, theta)
-            gap = ell.gap_to_polygon(polygon)
-            if gap >= clearance:
-                return ell
-    tried = "" if fixed else f" (last of {attempts} draws of the random axes/angle)"
-    if centre == "random":
-        raise GeometryError(
-            f"nucleus outside the cell: no nucleus with semi-axes in {major_range} / "
-            f"{minor_range} µm fits in this polygon (area {polygon_area(polygon):.4g} µm²) "
-            f"with nucleus_clearance = {clearance:g} µm{tried}"
-        )
-    raise GeometryError(
-        f"nucleus outside the cell: centre {list(centre)} (input frame) with semi-axes "
-        f"[{a:.3g}, {b:.3g}] µm at {theta:.3g}° leaves a gap of {gap:.3g} µm to the "
-        f"membrane{tried}; nucleus_clearance = {clearance:g} µm is required"
-    )
-
-
-def _nuclear_chords(n: int, count: int, rng: np.random.Generator) -> NDArray[np.int64]:
-    """*count* random distinct pairs of non-adjacent ring nodes 0..n-1."""
-    i, j = np.triu_indices(n, 1)
-    ok = (j - i != 1) & ~((i == 0) & (j == n - 1))
-    i, j = i[ok], j[ok]
-    if count > len(i):
-        raise GeometryError(
-            f"n_nuclear_actin = {count} chords requested but the nuclear membrane has only "
-            f"{n} nodes ({len(i)} non-adjacent pairs); lower n_nuclear_actin or "
-            "nuclear_segment_length"
-        )
-    pick = np.sort(rng.choice(len(i), size=count, replace=False))
-    return np.stack([i[pick], j[pick]], axis=1)
-
-
-# --------------------------------------------------------------------------
-# cortex
-# --------------------------------------------------------------------------
-
-
-@dataclass
-class _Cortex:
-    positions: NDArray[np.float64]  # cortex nodes, then membrane ring in order
-    n_cortex: int
-    ring: NDArray[np.int64]  # membrane node indices in boundary order
-    corners: NDArray[np.int64]  # node index of each polygon vertex
-    bonds: NDArray[np.int64]  # (m, 2) cortex-class bonds
-
-
-def _voronoi_cortex(
-    polygon: NDArray[np.float64], radius: float, rng: np.random.Generator
-) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
-    """Raw clipped Voronoi network.
-
-    Returns positions, is_membrane, is_corner, arc coordinate (membrane nodes)
-    and the (m, 2) cortex-class bonds. Corners are nodes 0..k-1.
-    """
-    k = len(polygon)
-    margin = CORTEX_MARGIN_RADII * radius
-    lo = polygon.min(axis=0) - margin
-    hi = polygon.max(axis=0) + margin
-    seeds = poisson_disc((lo[0], lo[1], hi[0], hi[1]), radius, rng)
-    vor = Voronoi(seeds)
-    verts = vor.vertices
-    ridges = np.asarray(vor.ridge_vertices, dtype=np.int64).reshape(-1, 2)
-    inside = points_in_convex_polygon(verts, polygon)
-    finite = (ridges >= 0).all(axis=1)
-    if inside[ridges[~finite].max(axis=1)].any():  # pragma: no cover - margin guards it
-        raise GeometryError("an unbounded Voronoi edge reaches into the cell; widen the margin")
-    ridges = ridges[finite]
-    ia, ib = inside[ridges[:, 0]], inside[ridges[:, 1]]
-    # orient one-end-inside ridges so that the inside end comes first
-    flip = ~ia & ib
-    ridges[flip] = ridges[flip][:, ::-1]
-    ia, ib = ia | flip, ib & ~flip
-    both = ia & ib
-    part = ~both
-    a, b = verts[ridges[part, 0]], verts[ridges[part, 1]]
-    t_in, t_out, e_in, e_out = clip_segments(a, b, polygon)
-    one = ia[part]  # inside-to-outside: one crossing at t_out
-    two = ~one & (t_in < t_out)  # outside-outside through the polygon: two crossings
-    # node numbering: corners 0..k-1, membrane points, then cortex vertices
-    vmap = np.full(len(verts), -1, dtype=np.int64)
-    used = np.zeros(len(verts), dtype=bool)
-    used[ridges[both].ravel()] = True
-    used[ridges[part][one, 0]] = True
-    cortex_vertices = np.flatnonzero(used)
-    # membrane points: crossings at t_out of `one`, and (t_in, t_out) of `two`
-    ao, bo = a[one], b[one]
-    p_one = ao + t_out[one, None] * (bo - ao)
-    at, bt = a[two], b[two]
-    p_two_in = at + t_in[two, None] * (bt - at)
-    p_two_out = at + t_out[two, None] * (bt - at)
-    cross_pts = np.concatenate([p_one, p_two_in, p_two_out])
-    cross_edges = np.concatenate([e_out[one], e_in[two], e_out[two]])
-    cross_pts, cross_arc = boundary_position(cross_pts, cross_edges, polygon)
-    corner_pts, corner_arc = boundary_position(polygon, np.arange(k), polygon)
-    n_cross = len(cross_pts)
-    n_mem = k + n_cross
-    vmap[cortex_vertices] = n_mem + np.arange(len(cortex_vertices))
-    positions = np.concatenate([corner_pts, cross_pts, verts[cortex_vertices]])
-    arc = np.concatenate([corner_arc, cross_arc, np.full(len(cortex_vertices), np.nan)])
-    is_membrane = np.zeros(len(positions), dtype=bool)
-    is_membrane[:n_mem] = True
-    is_corner = np.zeros(len(positions), dtype=bool)
-    is_corner[:k] = True
-    n1, n2 = int(one.sum()), int(two.sum())
-    m_one = k + np.arange(n1)
-    m_in = k + n1 + np.arange(n2)
-    m_out = k + n1 + n2 + np.arange(n2)
-    bonds = np.concatenate(
-        [
-            vmap[ridges[both]],
-            np.stack([vmap[ridges[part][one, 0]], m_one], axis=1),
-            np.stack([m_in, m_out], axis=1),
-        ]
-    )
-    return positions, is_membrane, is_corner, arc, bonds
-
-
-def _contract_and_prune(
-    positions: NDArray[np.float64],
-    is_membrane: NDArray[np.bool_],
-    is_corner: NDArray[np.bool_],
-    arc: NDArray[np.float64],
-    bonds: NDArray[np.int64],
-    min_length: float,
-) -> _Cortex:
-    """Contract short bonds, prune dangling ends and fragments; renumber."""
-    n = len(positions)
-    pos = positions.tolist()
-    membrane = is_membrane.tolist()
-    corner = is_corner.tolist()
-    alive = [True] * n
-    adj: list[set[int]] = [set() for _ in range(n)]
-    for u, v in bonds.tolist():
-        adj[u].add(v)
-        adj[v].add(u)
-    # membrane ring as a doubly linked list in boundary order (corners first on ties)
-    mem = np.flatnonzero(is_membrane)
-    order = mem[np.lexsort((~is_corner[mem], arc[mem]))].tolist()
-    nxt = [-1] * n
-    prv = [-1] * n
-    for x, y in zip(order, order[1:] + order[:1], strict=True):
-        nxt[x] = y
-        prv[y] = x
-
-    def length(u: int, v: int) -> float:
-        return math.hypot(pos[v][0] - pos[u][0], pos[v][1] - pos[u][1])
-
-    threshold = max(min_length, DEGENERATE_BOND_LENGTH)
-    heap: list[tuple[float, int, int, int]] = []
-    for u, v in bonds.tolist():
-        d = length(u, v)
-        if d < threshold:
-            heap.append((d, 0, u, v))
-    for u in order:
-        d = length(u, nxt[u])
-        if d < threshold:
-            heap.append((d, 1, u, nxt[u]))
-    heapq.heapify(heap)
-
-    def ring_run(u: int, v: int) -> list[int]:
-        """Membrane nodes from u to v along the shorter way round (in ring order)."""
-        fwd, bwd = [u], [u]
-        while True:
-            fwd.append(nxt[fwd[-1]])
-            if fwd[-1] == v:
-                return fwd
-            bwd.append(prv[bwd[-1]])
-            if bwd[-1] == v:
-                return bwd[::-1]
-
-    def merge(members: list[int], survivor: int, new_pos: list[float]) -> None:
-        group = set(members)
-        for x in members:
-            if x == survivor:
-                continue
-            for y in adj[x]:
-                adj[y].discard(x)
-                if y not in group:
-                    adj[y].add(survivor)
-                    adj[survivor].add(y)
-            adj[x] = set()
-            alive[x] = False
-        adj[survivor] -= group
-        pos[survivor] = new_pos
-        ring = [x for x in members if membrane[x]]
-        if len(ring) > 1:  # members are a contiguous run of the ring, in order
-            p, q = prv[ring[0]], nxt[ring[-1]]
-            nxt[p], prv[survivor] = survivor, p
-            nxt[survivor], prv[q] = q, survivor
-
-    while heap:
-        d, tag, u, v = heapq.heappop(heap)
-        if not (alive[u] and alive[v]):
-            continue
-        if (tag == 0 and v not in adj[u]) or (tag == 1 and nxt[u] != v):
-            continue
-        if length(u, v) != d:
-            continue  # stale: the moved bond was pushed again
-        if membrane[u] and membrane[v]:
-            run = [u, v] if tag == 1 else ring_run(u, v)
-            corners = [x for x in run if corner[x]]
-            if len(corners) > 1:
-                continue  # polygon vertices never move
-            if corners:
-                survivor, new_pos = corners[0], pos[corners[0]]
-            else:
-                survivor = u
-                new_pos = [0.5 * (pos[u][0] + pos[v][0]), 0.5 * (pos[u][1] + pos[v][1])]
-            merge(run, survivor, new_pos)
-        elif membrane[u] or membrane[v]:
-            survivor = u if membrane[u] else v
-            merge([u, v], survivor, pos[survivor])
-        else:
-            survivor = u
-            merge([u, v], u, [0.5 * (pos[u][0] + pos[v][0]), 0.5 * (pos[u][1] + pos[v][1])])
-        for y in adj[survivor]:
-            dy = length(survivor, y)
-            if dy < threshold:
-                heapq.heappush(heap, (dy, 0, survivor, y))
-        if membrane[survivor]:
-            for x, y in ((prv[survivor], survivor), (survivor, nxt[survivor])):
-                dy = length(x, y)
-                if dy < threshold:
-                    heapq.heappush(heap, (dy, 1, x, y))
-
-    ring_start = 0  # polygon vertex 0 never dies
-    ring = [ring_start]
-    while nxt[ring[-1]] != ring_start:
-        ring.append(nxt[ring[-1]])
-    # a cortex bond parallel to a membrane bond is a duplicate: keep the membrane one
-    for x in ring:
-        adj[x].discard(nxt[x])
-        adj[nxt[x]].discard(x)
-    # dangling cortex nodes (degree < 2) go, repeatedly
-    stack = [x for x in range(n) if alive[x] and not membrane[x] and len(adj[x]) < 2]
-    while stack:
-        x = stack.pop()
-        if not alive[x]:
-            continue
-        alive[x] = False
-        for y in adj[x]:
-            adj[y].discard(x)
-            if not membrane[y] and alive[y] and len(adj[y]) < 2:
-                stack.append(y)
-        adj[x] = set()
-    # membrane connection points without a cortex bond leave the ring
-    ring = [x for x in ring if corner[x] or adj[x]]
-    for x in set(order) - set(ring):
-        alive[x] = False
-
-    cortex = [x for x in range(n) if alive[x] and not membrane[x]]
-    index = np.full(n, -1, dtype=np.int64)
-    index[cortex] = np.arange(len(cortex))
-    index[ring] = len(cortex) + np.arange(len(ring))
-    pairs = np.array(
-        sorted((index[u], index[v]) for u in cortex + ring for v in adj[u] if u < v),
-        dtype=np.int64,
-    ).reshape(-1, 2)
-    pos_arr = np.array([pos[x] for x in cortex + ring], dtype=float).reshape(-1, 2)
-    m = len(pos_arr)
-    # cortex fragments not connected to the membrane ring are dropped
-    ring_idx = np.arange(len(cortex), m)
-    ring_pairs = np.stack([ring_idx, np.roll(ring_idx, -1)], axis=1)
-    allp = np.concatenate([pairs, ring_pairs])
-    graph = coo_matrix((np.ones(len(allp)), (allp[:, 0], allp[:, 1])), shape=(m, m))
-    _, label = connected_components(graph, directed=False)
-    keep = label == label[len(cortex)]
-    if not keep.all():
-        new = np.cumsum(keep) - 1
-        pairs = new[pairs[keep[pairs[:, 0]] & keep[pairs[:, 1]]]]
-        pos_arr = pos_arr[keep]
-        n_cortex = int(keep[: len(cortex)].sum())
-    else:
-        n_cortex = len(cortex)
-    ring_nodes = np.arange(n_cortex, len(pos_arr))
-    corners = ring_nodes[[i for i, x in enumerate(ring) if corner[x]]]
-    return _Cortex(pos_arr, n_cortex, ring_nodes, corners, pairs)
-
-
-def _cortex(
-    polygon: NDArray[np.float64], radius: float, min_length: float, rng: np.random.Generator
-) -> _Cortex:
-    raw = _voronoi_cortex(polygon, radius, rng)
-    return _contract_and_prune(*raw, min_length=min_length)
-
-
-# --------------------------------------------------------------------------
 # the cell network
 # --------------------------------------------------------------------------
-
-
-def _pick(count: int, candidates: NDArray, rng: np.random.Generator, what: str) -> NDArray:
-    if count > len(candidates):
-        raise GeometryError(
-            f"{count} {what} requested but only {len(candidates)} eligible FA pairs exist"
-        )
-    return candidates[np.sort(rng.choice(len(candidates), size=count, replace=False))]
 
 
 def cell_network(
@@ -642,7 +219,7 @@ def cell_network(
     >>> square = [[0, 0], [80, 0], [80, 80], [0, 80]]
     >>> net = cell_network(square, rng=np.random.default_rng(0))
     >>> int(net.fa.sum())
-    256
+    215
     """
     params = load_params(params)
     rng = np.random.default_rng(rng)
@@ -653,10 +230,12 @@ def cell_network(
     # nucleus: ring and chords
     nuc_pts = nucleus.boundary(params["nucleus.nuclear_segment_length"])
     n_nuc = len(nuc_pts)
-    chords = _nuclear_chords(n_nuc, params["nucleus.n_nuclear_actin"], rng)
+    chords = nuclear_chords(n_nuc, params["nucleus.n_nuclear_actin"], rng)
 
     # cortex and membrane
-    cx = _cortex(poly, params["cortex.poisson_radius"], params["cortex.min_fibre_length"], rng)
+    cx = build_cortex(
+        poly, params["cortex.poisson_radius"], params["cortex.min_fibre_length"], rng
+    )
     n_cm = len(cx.positions)
     pos = np.concatenate([cx.positions, nuc_pts])
     nuc0 = n_cm
@@ -665,62 +244,13 @@ def cell_network(
     kind[nuc0:] = _NUCLEAR
 
     # focal adhesions
-    lo, hi = params["focal_adhesions.n_fa_range"]
-    n_fa = int(rng.integers(lo, hi + 1))
-    weights = np.where(
-        nucleus.contains(cx.positions[: cx.n_cortex]),
-        params["focal_adhesions.fa_nucleus_weight"],
-        1.0,
-    )
-    if n_fa > cx.n_cortex:
-        raise GeometryError(
-            f"more FAs than cortex nodes: n_FA = {n_fa} (drawn from n_fa_range {[lo, hi]}) "
-            f"but the cortex has {cx.n_cortex} nodes"
-        )
-    if n_fa > np.count_nonzero(weights):
-        raise GeometryError(
-            f"more FAs than eligible cortex nodes: n_FA = {n_fa} but only "
-            f"{np.count_nonzero(weights)} cortex nodes lie outside the nucleus "
-            "(fa_nucleus_weight = 0)"
-        )
-    fa_nodes = np.empty(0, dtype=np.int64)
-    if n_fa:
-        p_fa = weights / weights.sum()
-        fa_nodes = np.sort(rng.choice(cx.n_cortex, size=n_fa, replace=False, p=p_fa))
+    fa_nodes = choose_focal_adhesions(cx.positions[: cx.n_cortex], nucleus, params, rng)
     fa = np.zeros(len(pos), dtype=bool)
     fa[fa_nodes] = True
 
-    # candidate FA pairs
-    fi, fj = np.triu_indices(n_fa, 1)
-    pa, pb = pos[fa_nodes[fi]], pos[fa_nodes[fj]]
-    dist = np.hypot(*(pb - pa).T)
-    pair_index = np.arange(len(fi))
-
-    # ventral SFs
-    lo, hi = params["ventral_sf.n_ventral_range"]
-    n_ventral = int(rng.integers(lo, hi + 1))
-    ventral = _pick(
-        n_ventral,
-        pair_index[dist >= params["ventral_sf.ventral_min_length"]],
-        rng,
-        "ventral SFs",
-    )
-
-    # perinuclear SFs
-    lo, hi = params["perinuclear_sf.n_perinuclear_range"]
-    n_peri = int(rng.integers(lo, hi + 1))
-    gap, t = nucleus.line_relation(pa, pb)
-    eligible = (
-        (dist >= params["perinuclear_sf.perinuclear_min_length"])
-        & (gap > 0.0)
-        & (gap <= params["perinuclear_sf.perinuclear_max_gap"])
-        & (t > 0.0)
-        & (t < 1.0)
-    )
-    eligible[ventral] = False
-    peri = _pick(n_peri, pair_index[eligible], rng, "perinuclear SFs")
-    relay_d = point_segment_distance(nuc_pts[None, :, :], pa[peri, None, :], pb[peri, None, :])
-    relay = nuc0 + np.argmin(relay_d, axis=1)
+    # ventral and perinuclear SFs
+    sf = choose_stress_fibres(pos, fa_nodes, nucleus, nuc_pts, params, rng)
+    relay = nuc0 + sf.relay
 
     # bonds, in class blocks
     ring = cx.ring
@@ -730,7 +260,7 @@ def cell_network(
         ("membrane", ring, np.roll(ring, -1)),
         ("nuclear_membrane", nuc_ring, np.roll(nuc_ring, -1)),
         ("nuclear_actin", nuc0 + chords[:, 0], nuc0 + chords[:, 1]),
-        ("ventral_sf", fa_nodes[fi[ventral]], fa_nodes[fj[ventral]]),
+        ("ventral_sf", sf.ventral_a, sf.ventral_b),
     ]
     bi = [b[1] for b in blocks]
     bj = [b[2] for b in blocks]
@@ -738,10 +268,10 @@ def cell_network(
     n_single = sum(len(x) for x in bi)
     fid = [np.arange(n_single)]
     # perinuclear: FA -> relay, relay -> FA, one fibre id per pair
-    bi += [fa_nodes[fi[peri]], relay]
-    bj += [relay, fa_nodes[fj[peri]]]
-    cls += [np.full(2 * len(peri), fibre_code("perinuclear_sf"), dtype=np.int8)]
-    peri_id = n_single + np.arange(len(peri))
+    bi += [sf.perinuclear_a, relay]
+    bj += [relay, sf.perinuclear_b]
+    cls += [np.full(2 * len(relay), fibre_code("perinuclear_sf"), dtype=np.int8)]
+    peri_id = n_single + np.arange(len(relay))
     fid += [peri_id, peri_id]
     bond_i = np.concatenate(bi).astype(np.int64)
     bond_j = np.concatenate(bj).astype(np.int64)
@@ -762,7 +292,7 @@ def cell_network(
         if label[nuc0] != label[0]:
             raise GeometryError(
                 "the nucleus is not connected to the cortex: it is held only by perinuclear "
-                f"SFs and there are {len(peri)}; raise n_perinuclear_range"
+                f"SFs and there are {len(relay)}; raise n_perinuclear_range"
             )
         raise GeometryError(  # pragma: no cover - fragments were removed
             f"the network has {n_comp} disconnected pieces"
@@ -900,7 +430,7 @@ def endothelial_cell(
     spec = params["membrane.polygon"]
     if spec == "random":
         for _ in range(MAX_POLYGON_ATTEMPTS):
-            raw = _draw_polygon(params, rng)
+            raw = draw_polygon(params, rng)
             if raw is None:
                 continue
             origin = polygon_centroid(raw)
@@ -913,7 +443,7 @@ def endothelial_cell(
                 continue  # the nucleus does not fit: draw another polygon
             break
         else:
-            raise _polygon_failure(params)
+            raise polygon_failure(params)
     else:
         raw = validate_convex_polygon(spec)
         origin = polygon_centroid(raw)

@@ -81,8 +81,7 @@ from ase.calculators.calculator import all_changes
 
 from .. import law
 from ..errors import ParameterError
-from ..optimize import fixed_dof_mask
-from ..topology import TOPOLOGY_KEY, Bonds, get_bonds, get_topology
+from ..topology import TOPOLOGY_KEY, Bonds, fixed_dof_mask, get_bonds, get_topology
 from .lammps_runtime import PLUGIN_STYLE, LammpsError, load_lammps, load_plugin, new_lammps
 from .network import BondNetworkCalculator, check_positions
 

@@ -102,9 +102,9 @@ from ase import Atoms
 from numpy.typing import NDArray
 
 from .. import io, law
+from ..checks import check_count, check_positive
 from ..errors import ParameterError, TopologyError
-from ..optimize import fixed_dof_mask
-from ..topology import ensure_node_arrays, get_bonds
+from ..topology import ensure_node_arrays, fixed_dof_mask, get_bonds
 from .lammps import MinimizeResult
 from .lammps_runtime import (
     PLUGIN_STYLE,
@@ -264,21 +264,6 @@ def default_ghost_cutoff(atoms: Atoms, activated: bool = True) -> float:
     return 1.5 * longest + SKIN
 
 
-def _check_int(name: str, value: Any, lo: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < lo:
-        raise ParameterError(f"{name} = {value!r} must be an integer >= {lo}")
-    return int(value)
-
-
-def _positive(name: str, value: Any, unit: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
-        raise ParameterError(f"{name} = {value!r} must be a positive number [{unit}]")
-    v = float(value)
-    if not (np.isfinite(v) and v > 0):
-        raise ParameterError(f"{name} = {value!r} must be finite and > 0 [{unit}]")
-    return v
-
-
 def _held_mask(atoms: Atoms) -> NDArray:
     try:
         fixed = fixed_dof_mask(atoms)
@@ -434,19 +419,19 @@ def minimize_mpi(
     t_start = time.perf_counter()
     if not isinstance(atoms, Atoms):
         raise ParameterError(f"expected an ase.Atoms, got {type(atoms).__name__}")
-    ranks = _check_int("ranks", ranks, 1)
-    fmax = _positive("fmax", fmax, "nN")
+    ranks = check_count(ranks, "ranks", 1)
+    fmax = check_positive(fmax, "fmax", "[nN]")
     if style not in MIN_STYLES:
         raise ParameterError(f"style {style!r} is not known; valid: {', '.join(MIN_STYLES)}")
-    steps = _check_int("steps", steps, 1)
+    steps = check_count(steps, "steps", 1)
     maxeval = 10 * steps if max_evaluations is None else max_evaluations
-    maxeval = _check_int("max_evaluations", maxeval, 1)
+    maxeval = check_count(maxeval, "max_evaluations", 1)
     if max(steps, maxeval) > 2**31 - 1:
         raise ParameterError("steps and max_evaluations must be < 2**31 (LAMMPS int)")
     if timeout is not None:
-        timeout = _positive("timeout", timeout, "s")
+        timeout = check_positive(timeout, "timeout", "[s]")
     if max_time is not None:
-        max_time = _positive("max_time", max_time, "s")
+        max_time = check_positive(max_time, "max_time", "[s]")
     conv = law.check_convention(convention or atoms.info.get("cellase_convention", "force-strain"))
     bonds = get_bonds(atoms)  # TopologyError without a topology
     if len(bonds) == 0:
@@ -457,7 +442,7 @@ def minimize_mpi(
         raise ParameterError("atoms have non-finite positions")
     cutoff = default_ghost_cutoff(atoms, activated)
     if ghost_cutoff is not None:
-        cutoff = _positive("ghost_cutoff", ghost_cutoff, "µm")
+        cutoff = check_positive(ghost_cutoff, "ghost_cutoff", "[µm]")
     launcher = Path(mpiexec) if mpiexec is not None else default_mpiexec()
     if launcher is None or not launcher.is_file():
         raise LammpsError(

@@ -11,7 +11,9 @@ Models: :class:`HalfSpace` (Boussinesq–Cerruti), :class:`Layer` (finite
 thickness on a rigid base, the default for TFM: within a few % of the FE
 block at a fraction of a second — ``benchmarks/README.md``), :class:`FEBlock`
 (finite elements on an octree mesh, rigid elliptic FA patches, linear or the
-SPEC neo-Hookean solid with its 10 % pre-stretch). Units: µm, nN, kPa, nN·µm.
+SPEC neo-Hookean solid with its 10 % pre-stretch). :class:`LinearizedSubstrate`
+is any bound substrate's quadratic model about a state (what the monolithic
+coupling solves with for a nonlinear one). Units: µm, nN, kPa, nN·µm.
 
 Examples
 --------
@@ -39,6 +41,7 @@ from .base import (
 )
 from .calculator import SubstrateCalculator
 from .fem import FEBlock
+from .linearized import LinearizedSubstrate
 
 __all__ = [
     "BoundSubstrate",
@@ -47,6 +50,7 @@ __all__ = [
     "HalfSpace",
     "Layer",
     "LinearBoundSubstrate",
+    "LinearizedSubstrate",
     "Prestretch",
     "SubstrateCalculator",
     "SubstrateModel",

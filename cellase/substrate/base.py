@@ -270,7 +270,32 @@ class BoundSubstrate(ABC):
             f"area_strain={self.prestretch.area_strain:g})"
         )
 
-    def _vector(self, u: ArrayLike, name: str) -> NDArray[np.float64]:
+    def fa_vectors(self, u: ArrayLike, name: str) -> NDArray[np.float64]:
+        """One 2-vector per FA as a float array (n_fa, 2), validated.
+
+        Parameters
+        ----------
+        u : array_like, shape (n_fa, 2)
+            FA displacements [µm] or FA loads [nN].
+        name : str
+            The argument's name, for the error message.
+
+        Returns
+        -------
+        ndarray, shape (n_fa, 2)
+
+        Raises
+        ------
+        ParameterError
+            Not of shape (n_fa, 2) or not all finite.
+
+        Examples
+        --------
+        >>> from cellase.substrate import HalfSpace
+        >>> sub = HalfSpace().bind([[0.0, 0.0], [10.0, 0.0]])
+        >>> sub.fa_vectors([[0.1, 0.0], [0.0, 0.0]], "u").shape
+        (2, 2)
+        """
         return as_points(u, name, n=self.n_fa)
 
     @abstractmethod
@@ -292,12 +317,12 @@ class BoundSubstrate(ABC):
 
     def energy(self, u: ArrayLike) -> float:
         """Elastic energy stored by FA displacements u: ``½ uᵀ K u`` [nN·µm] (linear models)."""
-        uu = self._vector(u, "u").ravel()
+        uu = self.fa_vectors(u, "u").ravel()
         return 0.5 * float(uu @ (self.stiffness() @ uu))
 
     def fa_displacements(self, loads: ArrayLike) -> NDArray[np.float64]:
         """FA displacements u (n, 2) [µm] under FA loads (force on the substrate) [nN]."""
-        f = self._vector(loads, "loads").ravel()
+        f = self.fa_vectors(loads, "loads").ravel()
         return (self.compliance() @ f).reshape(-1, 2)
 
     @abstractmethod
@@ -316,14 +341,31 @@ class BoundSubstrate(ABC):
         adds the pre-stretch background field.
         """
 
-    def _loads_from(self, loads, u) -> NDArray[np.float64]:
+    def fa_loads(
+        self, loads: ArrayLike | None = None, u: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
+        """FA loads (n_fa, 2) [nN] given either the loads or the FA displacements u [µm].
+
+        Exactly one of the two: ``loads`` is validated (:meth:`fa_vectors`),
+        ``u`` gives ``K u`` (the argument convention of
+        :meth:`surface_displacement`).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from cellase.substrate import HalfSpace
+        >>> sub = HalfSpace().bind([[0.0, 0.0], [10.0, 0.0]])
+        >>> u = [[0.1, 0.0], [0.0, 0.0]]
+        >>> bool(np.allclose(sub.fa_loads(u=u), -sub.forces(u)))
+        True
+        """
         if (loads is None) == (u is None):
             raise ParameterError(
                 "give exactly one of loads (FA forces, nN) or u (FA displacements)"
             )
         if loads is not None:
-            return self._vector(loads, "loads")
-        uu = self._vector(u, "u").ravel()
+            return self.fa_vectors(loads, "loads")
+        uu = self.fa_vectors(u, "u").ravel()
         return (self.stiffness() @ uu).reshape(-1, 2)
 
 
@@ -383,5 +425,5 @@ class LinearBoundSubstrate(BoundSubstrate):
         return self._k
 
     def forces(self, u: ArrayLike) -> NDArray[np.float64]:
-        uu = self._vector(u, "u").ravel()
+        uu = self.fa_vectors(u, "u").ravel()
         return -(self.stiffness() @ uu).reshape(-1, 2)

@@ -25,7 +25,7 @@ of the F-bar/mean-dilatation literature changes only the volumetric term, and
 the whole discrete problem stays a *potential* ``Π(u)``: its tangent is the
 exact, symmetric Hessian (no unsymmetric F-bar tangent), so Newton converges
 quadratically and a Cholesky factorisation applies. Linearised at u = 0 it is
-exactly the B-bar Q1/P0 element of :func:`cellase.substrate.fem._assemble`
+exactly the B-bar Q1/P0 element of :func:`cellase.substrate.fem.assembly.assemble_stiffness`
 (on a box the mean of ∂N/∂X is its centre value) — tested.
 
 Element derivatives, with ``G_a = ∂N_a/∂X`` (reference), ``f_a = F G_a``,

@@ -45,7 +45,7 @@ Construction
    treated the same way.
 
 The trial space ``{prolongation @ u}`` is the continuous piecewise trilinear
-space on the leaves. With :func:`cellase.substrate.fem._assemble` (which
+space on the leaves. With :func:`cellase.substrate.fem.assembly.assemble_stiffness` (which
 takes any box mesh in the local order below) the reduced stiffness is
 ``Pᵀ K P`` with ``P = mesh.dof_prolongation()``.
 """

@@ -1,8 +1,12 @@
 """Virtual traction force microscopy (SPEC §7): markers, images, registration, Δε_A.
 
-The main job is :func:`run` (``cellase tfm``): random cells × load cases,
-coupled to the substrate, imaged, registered and measured. One experiment
-on one coupled cell is :func:`virtual_tfm`. The parts:
+This package is the measurement chain only. One experiment on one coupled
+cell is :func:`virtual_tfm` (settings: :class:`TFMOptions`). The main job
+that runs it on many cells (``cellase tfm``) is a front end of
+:mod:`cellase.experiment`; ``cellase.tfm.run``, ``cellase.tfm.load`` and
+``cellase.tfm.TFMTable`` are kept here as its documented names (loaded on
+first use, so that this package never imports the experiment layer on
+import). The parts:
 
 :mod:`cellase.tfm.markers`
     :class:`FieldOfView` (the image grid) and :func:`random_markers`.
@@ -12,18 +16,24 @@ on one coupled cell is :func:`virtual_tfm`. The parts:
     The cubic B-spline tensor basis over an image (registration and the
     direct projection share it).
 :mod:`cellase.tfm.registration`
-    Elastic B-spline registration, coarse to fine, SSD with analytic gradients.
+    Elastic B-spline registration, coarse to fine, SSD with analytic gradients
+    (its parts: :mod:`~cellase.tfm.pyramid` — image interpolant and pyramid,
+    :mod:`~cellase.tfm.similarity` — the SSD term,
+    :mod:`~cellase.tfm.regularization` — divergence/curl and inverse
+    consistency, :mod:`~cellase.tfm.levels` — one level's optimisation).
 :mod:`cellase.tfm.strain`
     ε_A = det F − 1, the regions under and around the cell, the 4-bin rule, Δε_A.
 :mod:`cellase.tfm.fttc`
-    Fourier-transform traction cytometry with the layer Green's function.
-:mod:`cellase.tfm.job`, :mod:`cellase.tfm.figures`
-    The main job, its HDF5 file and its figures.
+    Fourier-transform traction cytometry with the layer Green's function
+    (its parts: :mod:`~cellase.tfm.traction` — the traction field and its
+    measures, :mod:`~cellase.tfm.fourier` — Green's functions on the grid,
+    :mod:`~cellase.tfm.comparison` — recovered against true forces).
+:mod:`cellase.tfm.pipeline`
+    :func:`virtual_tfm`, :class:`TFMOptions`, :class:`TFMResult`.
 """
 
-from .job import TFMTable, load, run
 from .markers import DEFAULT_DENSITY, PIXEL_UM, FieldOfView, random_markers
-from .pipeline import TFMResult, virtual_tfm
+from .pipeline import TFMOptions, TFMResult, virtual_tfm
 from .strain import AreaStrainMeasure, area_strain, cell_regions, measure
 
 __all__ = [
@@ -31,6 +41,7 @@ __all__ = [
     "PIXEL_UM",
     "AreaStrainMeasure",
     "FieldOfView",
+    "TFMOptions",
     "TFMResult",
     "TFMTable",
     "area_strain",
@@ -41,3 +52,16 @@ __all__ = [
     "run",
     "virtual_tfm",
 ]
+
+
+def __getattr__(name: str):
+    """The main job's names (:mod:`cellase.experiment.main_job`), imported on first use."""
+    if name in ("run", "load"):
+        from ..experiment import main_job
+
+        return getattr(main_job, name)
+    if name == "TFMTable":
+        from ..experiment.tables import TFMTable
+
+        return TFMTable
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -158,7 +158,33 @@ def local_weights(
     return j.astype(np.intp), _piece_weights(t - j, derivative)
 
 
-def _as_intervals(intervals) -> tuple[int, int]:
+def as_intervals(intervals: int | tuple[int, int]) -> tuple[int, int]:
+    """Knot intervals ``(n_y, n_x)`` from an int or a pair (or raise).
+
+    Parameters
+    ----------
+    intervals : int or (n_y, n_x)
+        Intervals per direction (integers ≥ 1); one int is used for both.
+
+    Returns
+    -------
+    (int, int)
+        ``(n_y, n_x)``.
+
+    Raises
+    ------
+    ParameterError
+        Not one or two integers ≥ 1.
+
+    Examples
+    --------
+    >>> as_intervals(8), as_intervals((2, 3))
+    ((8, 8), (2, 3))
+    >>> as_intervals(0)
+    Traceback (most recent call last):
+    ...
+    cellase.errors.ParameterError: intervals = 0; expected integers ≥ 1
+    """
     vals = np.atleast_1d(np.asarray(intervals, dtype=object))
     if vals.ndim != 1 or vals.size not in (1, 2):
         raise ParameterError(f"intervals = {intervals!r}; expected an int or (n_y, n_x)")
@@ -210,7 +236,7 @@ class BSplineGrid:
 
     def __init__(self, shape: tuple[int, int], intervals: int | tuple[int, int] = 8) -> None:
         self.shape = _as_shape(shape)
-        self.intervals = _as_intervals(intervals)
+        self.intervals = as_intervals(intervals)
         self.spacing = tuple((s - 1) / n for s, n in zip(self.shape, self.intervals, strict=True))
         self.size = (self.intervals[0] + 3, self.intervals[1] + 3)
         self.coef_shape = (2, *self.size)
@@ -624,8 +650,28 @@ class BSplineGrid:
         return BSplineGrid(self.shape, (2 * self.intervals[0], 2 * self.intervals[1]))
 
     @staticmethod
-    def _refine_matrix(n: int) -> NDArray[np.float64]:
-        """(2n + 3, n + 3): fine coefficient j = Σ_k mask[j − 2k + 1 + 2] c_k."""
+    def refine_matrix(n: int) -> NDArray[np.float64]:
+        """The 1-D refinement matrix from n to 2n intervals, ``(2n + 3, n + 3)``.
+
+        Fine coefficient ``j = Σ_k mask[j − 2k + 1 + 2] c_k`` with the
+        two-scale mask of β³ (module docstring); :meth:`refine` applies it
+        along both axes.
+
+        Parameters
+        ----------
+        n : int
+            Coarse intervals along the axis.
+
+        Returns
+        -------
+        ndarray, shape ``(2n + 3, n + 3)``
+
+        Examples
+        --------
+        >>> r = BSplineGrid.refine_matrix(1)
+        >>> r.shape, r.sum(axis=1).tolist()            # rows of the two-scale mask
+        ((5, 4), [1.0, 1.0, 1.0, 1.0, 1.0])
+        """
         r = np.zeros((2 * n + 3, n + 3))
         for k in range(n + 3):
             for q in range(-2, 3):
@@ -649,5 +695,5 @@ class BSplineGrid:
         ((2, 7, 9), True)
         """
         c = self.check_coefficients(coefs)
-        ry, rx = self._refine_matrix(self.intervals[0]), self._refine_matrix(self.intervals[1])
+        ry, rx = self.refine_matrix(self.intervals[0]), self.refine_matrix(self.intervals[1])
         return ry @ c @ rx.T

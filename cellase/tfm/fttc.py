@@ -119,6 +119,17 @@ Grid convention (as :class:`cellase.tfm.markers.FieldOfView`):
 is centred at ``x = x0 + j·Δ``, ``y = y0 + i·Δ``. Units: µm, kPa (= nN/µm²),
 nN, nN·µm.
 
+Modules
+-------
+This module is the inversion (:func:`fttc`, the choice of α, the confined
+solve); the traction field and its measures are
+:mod:`cellase.tfm.traction` (:class:`TractionField`,
+:func:`first_moment`), the Fourier kernels on the grid, the padding and
+the forward map :mod:`cellase.tfm.fourier`
+(:func:`traction_to_displacement`, :data:`PAD_MODES`), and the comparison
+with the truth :mod:`cellase.tfm.comparison` (:func:`compare`,
+:class:`TFMComparison`); all of these are re-exported here.
+
 Examples
 --------
 A traction dipole on a 1 µm grid, its displacement, and back:
@@ -140,14 +151,24 @@ True
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.fft
 from numpy.typing import ArrayLike, NDArray
 
-from ..checks import check_positive
 from ..errors import ParameterError
+from .comparison import TFMComparison, compare
+from .fourier import (
+    PAD_MODES,
+    AperiodicConvolution,
+    Spectrum,
+    check_model,
+    extend,
+    field_from_spectra,
+    spectrum,
+    traction_to_displacement,
+)
+from .traction import TractionField, check_field, check_origin, check_pixel, first_moment
 
 __all__ = [
     "ALPHA_GRID",
@@ -161,8 +182,6 @@ __all__ = [
     "traction_to_displacement",
 ]
 
-#: Ways to extend the field of view to a periodic grid (module docstring).
-PAD_MODES = ("zero", "reflect", "none")
 #: Default dimensionless regularisation α (λ = α · B(π/Δ); module docstring).
 DEFAULT_REGULARIZATION = 0.1
 #: The α values ``"gcv"`` and ``"lcurve"`` choose from (log-spaced, 1e-4 to 1e3).
@@ -172,94 +191,7 @@ ALPHA_GRID.setflags(write=False)
 SELECTIONS = ("gcv", "lcurve")
 
 
-# -- one definition of the first moment -------------------------------------------------
-
-
-def first_moment(
-    points: ArrayLike, forces: ArrayLike, centre: ArrayLike | None = None
-) -> NDArray[np.float64]:
-    """First moment of point forces ``M_ij = Σ_k (x_k − c)_i f_kj`` [nN·µm].
-
-    Parameters
-    ----------
-    points : array_like, shape (n, 2)
-        Where the forces act [µm].
-    forces : array_like, shape (n, 2)
-        The forces [nN] (for TFM: the force the cell applies to the substrate).
-    centre : array_like, shape (2,), optional
-        The reference point c [µm]; default the (unweighted) centroid of the
-        points. For forces in balance M does not depend on it.
-
-    Returns
-    -------
-    ndarray, shape (2, 2)
-        ``−tr M`` is the contractile moment (positive for inward forces).
-
-    Examples
-    --------
-    >>> M = first_moment([[-1.0, 0.0], [1.0, 0.0]], [[1.0, 0.0], [-1.0, 0.0]])
-    >>> M.tolist(), float(-np.trace(M))                # a contractile pair
-    ([[-2.0, 0.0], [0.0, 0.0]], 2.0)
-    """
-    x = np.asarray(points, dtype=float)
-    f = np.asarray(forces, dtype=float)
-    c = x.mean(axis=0) if centre is None else np.asarray(centre, dtype=float)
-    return np.einsum("ki,kj->ij", x - c, f)
-
-
-# -- validation -----------------------------------------------------------------------------
-
-
-def _pixel(pixel_um) -> float:
-    return check_positive(pixel_um, "pixel_um", "µm")
-
-
-def _origin(origin) -> tuple[float, float]:
-    try:
-        ox, oy = (float(v) for v in origin)
-    except (TypeError, ValueError):
-        raise ParameterError(f"origin = {origin!r} must be (x0, y0) in µm") from None
-    if not (math.isfinite(ox) and math.isfinite(oy)):
-        raise ParameterError(f"origin = {origin!r}; expected finite coordinates [µm]")
-    return ox, oy
-
-
-def _field(values: ArrayLike, name: str, unit: str, shape=None) -> NDArray[np.float64]:
-    """A (2, ny, nx) finite float array (ny, nx ≥ 2), else ParameterError naming it."""
-    try:
-        arr = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        raise ParameterError(f"{name} must be an array of numbers of shape (2, ny, nx)") from None
-    if arr.ndim != 3 or arr.shape[0] != 2 or min(arr.shape[1:]) < 2:
-        raise ParameterError(
-            f"{name} has shape {arr.shape}; expected (2, ny, nx) with ny, nx >= 2 "
-            f"(component 0 = x, 1 = y, in {unit})"
-        )
-    if shape is not None and arr.shape[1:] != tuple(shape):
-        raise ParameterError(
-            f"{name} has shape {arr.shape}; expected (2, {shape[0]}, {shape[1]}) like the "
-            "traction field"
-        )
-    bad = ~np.isfinite(arr)
-    if np.any(bad):
-        idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ParameterError(
-            f"{name}{list(idx)} = {float(arr[idx])} is not finite; {name} must be finite "
-            f"numbers [{unit}]"
-        )
-    return arr
-
-
-def _mask(mask, shape) -> NDArray[np.bool_] | None:
-    if mask is None:
-        return None
-    m = np.asarray(mask)
-    if m.shape != tuple(shape) or m.dtype != bool:
-        raise ParameterError(
-            f"mask has shape {m.shape} and dtype {m.dtype}; expected a boolean array of "
-            f"shape {tuple(shape)} (ny, nx) like the traction field"
-        )
-    return m
+# -- regularisation parameter --------------------------------------------------------------
 
 
 def _regularization(value) -> float | str:
@@ -285,94 +217,13 @@ def _regularization(value) -> float | str:
     return a
 
 
-def _model(model):
-    if model is None:
-        from ..substrate import Layer
-
-        return Layer()
-    if not callable(getattr(model, "fourier_kernel", None)):
-        raise ParameterError(
-            f"model = {model!r} has no Fourier kernel; FTTC needs a linear substrate model "
-            "with fourier_kernel(k), e.g. cellase.substrate.Layer() or HalfSpace()"
-        )
-    return model
-
-
-# -- spectra ---------------------------------------------------------------------------------
-
-
-def _extend(u: NDArray, pad: str) -> NDArray:
-    """The field extended to the periodic grid of the FFT (module docstring)."""
-    if pad not in PAD_MODES:
-        raise ParameterError(f"pad = {pad!r}; expected one of {', '.join(map(repr, PAD_MODES))}")
-    if pad == "none":
-        return u
-    ny, nx = u.shape[1:]
-    if pad == "reflect":
-        return np.pad(u, ((0, 0), (0, ny), (0, nx)), mode="symmetric")
-    py, px = scipy.fft.next_fast_len(2 * ny, real=True), scipy.fft.next_fast_len(2 * nx, real=True)
-    out = np.zeros((2, py, px))
-    out[:, :ny, :nx] = u
-    return out
-
-
-@dataclass
-class _Spectrum:
-    """Longitudinal and transverse parts of a field's spectrum and the kernels there."""
-
-    shape: tuple[int, int]
-    kx: NDArray
-    ky: NDArray
-    A: NDArray
-    B: NDArray
-    live: NDArray  # modes that are inverted (not k = 0, not Nyquist)
-    ex: NDArray  # k̂ (components, broadcast to the spectrum)
-    ey: NDArray
-    lon: NDArray  # k̂ · f̃ (complex)
-    tra: NDArray  # k̂⊥ · f̃
-    weight: NDArray  # multiplicity of each rfft mode in the full spectrum
-
-
-def _spectrum(ext: NDArray, pixel: float, model) -> _Spectrum:
-    py, px = ext.shape[1:]
-    f = scipy.fft.rfft2(ext, workers=1)
-    kx = 2.0 * np.pi * scipy.fft.rfftfreq(px, d=pixel)
-    ky = 2.0 * np.pi * scipy.fft.fftfreq(py, d=pixel)
-    kk = np.hypot(kx[None, :], ky[:, None])
-    live = kk > 0.0
-    if px % 2 == 0:
-        live[:, -1] = False
-    if py % 2 == 0:
-        live[py // 2, :] = False
-    safe = np.where(live, kk, 1.0)
-    ex, ey = kx[None, :] / safe, ky[:, None] / safe
-    a, b = model.fourier_kernel(safe)
-    weight = np.full(kk.shape, 2.0)
-    weight[:, 0] = 1.0
-    if px % 2 == 0:
-        weight[:, -1] = 1.0
-    return _Spectrum(
-        shape=(py, px),
-        kx=kx,
-        ky=ky,
-        A=np.where(live, a, 0.0),
-        B=np.where(live, b, 0.0),
-        live=live,
-        ex=ex,
-        ey=ey,
-        lon=ex * f[0] + ey * f[1],
-        tra=-ey * f[0] + ex * f[1],
-        weight=weight,
-    )
-
-
 def _lambda(alpha: float, pixel: float, model) -> float:
     """λ = α · B(π/Δ) [µm³/nN]."""
     _, b = model.fourier_kernel(np.pi / pixel)
     return float(alpha) * float(b)
 
 
-def _choose(spec: _Spectrum, scale: float, how: str) -> tuple[float, dict]:
+def _choose(spec: Spectrum, scale: float, how: str) -> tuple[float, dict]:
     """α from the data by GCV or the L-curve corner (over ALPHA_GRID)."""
     w = spec.weight[spec.live]
     a2, b2 = spec.A[spec.live] ** 2, spec.B[spec.live] ** 2
@@ -406,292 +257,7 @@ def _choose(spec: _Spectrum, scale: float, how: str) -> tuple[float, dict]:
     return float(ALPHA_GRID[i]), info
 
 
-# -- the traction field ---------------------------------------------------------------------------
-
-
-@dataclass
-class TractionField:
-    """A traction field on a pixel grid (the output of :func:`fttc`).
-
-    Attributes
-    ----------
-    traction : ndarray, shape (2, ny, nx)
-        ``t_x, t_y`` [kPa = nN/µm²]: the force per area the cell applies to
-        the substrate surface.
-    pixel_um : float
-        Pixel size Δ [µm]; each pixel stands for an area Δ².
-    origin : (float, float)
-        Centre of pixel (row 0, column 0), ``(x0, y0)`` [µm].
-    displacement : ndarray, shape (2, ny, nx), optional
-        The displacement field it was recovered from [µm] (the default of
-        :meth:`strain_energy`).
-    regularization : float
-        The dimensionless α used (NaN when not from :func:`fttc`).
-    lambda_ : float
-        The absolute Tikhonov parameter λ = α · B(π/Δ) [µm³/nN].
-    info : dict
-        Details of the recovery (``model``, ``pad``, ``grid`` of the FFT,
-        and for ``"gcv"``/``"lcurve"`` the curves over :data:`ALPHA_GRID`).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> t = np.zeros((2, 4, 4)); t[0, 1, 1], t[0, 1, 2] = 1.0, -1.0
-    >>> tf = TractionField(t, pixel_um=0.5)
-    >>> tf.total_force(), tf.net_force.tolist(), tf.contractile_moment   # nN, nN, nN·µm
-    (0.5, [0.0, 0.0], 0.125)
-    """
-
-    traction: NDArray[np.float64]
-    pixel_um: float
-    origin: tuple[float, float] = (0.0, 0.0)
-    displacement: NDArray[np.float64] | None = field(default=None, repr=False)
-    regularization: float = math.nan
-    lambda_: float = math.nan
-    info: dict = field(default_factory=dict, repr=False)
-
-    def __post_init__(self):
-        self.pixel_um = _pixel(self.pixel_um)
-        self.origin = _origin(self.origin)
-        self.traction = _field(self.traction, "traction", "kPa")
-        if self.displacement is not None:
-            self.displacement = _field(self.displacement, "displacement", "µm", self.shape)
-
-    def __repr__(self) -> str:
-        ny, nx = self.shape
-        return (
-            f"TractionField({ny} × {nx} px of {self.pixel_um:g} µm, "
-            f"alpha={self.regularization:.3g}, total_force={self.total_force():.4g} nN, "
-            f"contractile_moment={self.contractile_moment:.4g} nN·µm)"
-        )
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """``(ny, nx)`` pixels."""
-        return tuple(self.traction.shape[1:])
-
-    @property
-    def pixel_area(self) -> float:
-        """Δ² [µm²]."""
-        return self.pixel_um**2
-
-    def axes_um(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Pixel-centre coordinates ``(x (nx,), y (ny,))`` [µm]."""
-        ny, nx = self.shape
-        x0, y0 = self.origin
-        return x0 + self.pixel_um * np.arange(nx), y0 + self.pixel_um * np.arange(ny)
-
-    @property
-    def points(self) -> NDArray[np.float64]:
-        """Pixel centres ``(ny, nx, 2)`` [µm] (e.g. for ``CoupledResult.surface_displacement``)."""
-        x, y = self.axes_um()
-        xx, yy = np.meshgrid(x, y)
-        return np.stack([xx, yy], axis=-1)
-
-    @property
-    def magnitude(self) -> NDArray[np.float64]:
-        """``|t|`` per pixel (ny, nx) [kPa]."""
-        return np.hypot(self.traction[0], self.traction[1])
-
-    def masked(self, mask: ArrayLike) -> TractionField:
-        """The same field with the traction set to zero outside ``mask`` (ny, nx) bool.
-
-        E.g. ``tf.masked(under_cell).contractile_moment``.
-        """
-        m = _mask(mask, self.shape)
-        return TractionField(
-            self.traction * m,
-            self.pixel_um,
-            self.origin,
-            self.displacement,
-            self.regularization,
-            self.lambda_,
-            dict(self.info),
-        )
-
-    def total_force(self, mask: ArrayLike | None = None) -> float:
-        """``∫ |t| dA`` [nN] over the grid or over ``mask`` (ny, nx) bool.
-
-        The counterpart of ``Σ_k |f_C(k)|`` of the FAs.
-        """
-        mag = self.magnitude
-        m = _mask(mask, self.shape)
-        if m is not None:
-            mag = mag[m]
-        return float(mag.sum() * self.pixel_area)
-
-    @property
-    def net_force(self) -> NDArray[np.float64]:
-        """``∫ t dA`` (2,) [nN] (≈ 0 for a cell in balance)."""
-        return self.traction.sum(axis=(1, 2)) * self.pixel_area
-
-    def strain_energy(
-        self, displacement: ArrayLike | None = None, mask: ArrayLike | None = None
-    ) -> float:
-        """``½ ∫ t·u dA`` [nN·µm = fJ]: the work of the tractions on the displacement.
-
-        Parameters
-        ----------
-        displacement : array_like, shape (2, ny, nx), optional
-            The surface displacement [µm]; default :attr:`displacement` (the
-            field the tractions were recovered from).
-        mask : array_like of bool, shape (ny, nx), optional
-            Integrate over these pixels only.
-
-        Compare with ``CoupledResult.strain_energy`` (½ Σ_k f_C(k)·u(k)).
-        """
-        if displacement is None:
-            if self.displacement is None:
-                raise ParameterError(
-                    "strain_energy needs the displacement field [µm]: pass it, or use a "
-                    "TractionField from fttc(), which keeps its input"
-                )
-            u = self.displacement
-        else:
-            u = _field(displacement, "displacement", "µm", self.shape)
-        work = np.einsum("cij,cij->ij", self.traction, u)
-        m = _mask(mask, self.shape)
-        if m is not None:
-            work = work[m]
-        return float(0.5 * work.sum() * self.pixel_area)
-
-    @property
-    def centre(self) -> NDArray[np.float64]:
-        """The traction-weighted centre ``∫ x |t| dA / ∫ |t| dA`` (2,) [µm].
-
-        The grid's centre when the traction is zero everywhere.
-        """
-        mag = self.magnitude
-        x, y = self.axes_um()
-        tot = mag.sum()
-        if not tot > 0.0:
-            return np.array([x.mean(), y.mean()])
-        return np.array([(mag.sum(axis=0) @ x) / tot, (mag.sum(axis=1) @ y) / tot])
-
-    @property
-    def dipole_moment(self) -> NDArray[np.float64]:
-        """First moment ``M_ij = ∫ x_i t_j dA`` (2, 2) [nN·µm], x about :attr:`centre`.
-
-        As ``CoupledResult.dipole_moment`` (:func:`first_moment`; there x
-        is about the FA centroid): for tractions in balance it does not
-        depend on the origin.
-        """
-        pts = self.points.reshape(-1, 2)
-        forces = self.traction.reshape(2, -1).T * self.pixel_area
-        return first_moment(pts, forces, self.centre)
-
-    @property
-    def contractile_moment(self) -> float:
-        """``−tr M`` [nN·µm]: positive for a cell that pulls inwards."""
-        return float(-np.trace(self.dipole_moment))
-
-
-# -- forward and inverse ----------------------------------------------------------------------
-
-
-def _back(spec: _Spectrum, lon: NDArray, tra: NDArray) -> NDArray:
-    """The real field (2, py, px) of longitudinal and transverse spectra."""
-    ex, ey = spec.ex, spec.ey
-    ft = np.stack([ex * lon - ey * tra, ey * lon + ex * tra])
-    return scipy.fft.irfft2(ft, s=spec.shape, workers=1)
-
-
-class _Aperiodic:
-    """The exact (aperiodic) discrete convolution ``u = g * t`` from a grid onto itself.
-
-    The band-limited discrete kernel ``g`` (the inverse DFT of G̃ sampled on a
-    grid of period Q ≥ n + reach, so its periodic images are negligible:
-    Q = n + max(n, min(3n, 8h/Δ)); a half-space's 1/r tail is cut at 3n) is
-    taken at the offsets |d| < n and embedded in a 2n grid, whose FFT then
-    gives the aperiodic convolution of a field on the n grid exactly
-    (Hockney's embedding). On the Nyquist lines of the Q grid the xy coupling
-    is taken as zero (the mean of its values at ±k_N).
-    """
-
-    def __init__(self, shape: tuple[int, int], pixel: float, model, grid: tuple[int, int]):
-        ny, nx = shape
-        h = getattr(model, "thickness", None)
-        q = []
-        for n in (ny, nx):
-            reach = 3 * n if h is None else min(3 * n, math.ceil(8.0 * float(h) / pixel))
-            q.append(scipy.fft.next_fast_len(n + max(n, reach), real=True))
-        qy, qx = q
-        kx = 2.0 * np.pi * scipy.fft.rfftfreq(qx, d=pixel)
-        ky = 2.0 * np.pi * scipy.fft.fftfreq(qy, d=pixel)
-        kk = np.hypot(kx[None, :], ky[:, None])
-        safe = np.where(kk > 0.0, kk, 1.0)
-        ex, ey = kx[None, :] / safe, ky[:, None] / safe
-        a, b = model.fourier_kernel(safe)
-        a0, b0 = (float(v) for v in model.fourier_kernel(0.0))
-        zero = kk == 0.0
-        a = np.where(zero, a0 if math.isfinite(a0) else 0.0, a)
-        b = np.where(zero, b0 if math.isfinite(b0) else 0.0, b)
-        cxy = (a - b) * ex * ey
-        if qx % 2 == 0:
-            cxy[:, -1] = 0.0
-        if qy % 2 == 0:
-            cxy[qy // 2, :] = 0.0
-        g = scipy.fft.irfft2(
-            np.stack([b + (a - b) * ex * ex, cxy, b + (a - b) * ey * ey]), s=(qy, qx), workers=1
-        )
-        py, px = grid
-        dy = np.arange(-(ny - 1), ny)
-        dx = np.arange(-(nx - 1), nx)
-        emb = np.zeros((3, py, px))
-        rows, cols = (dy % py)[:, None], (dx % px)[None, :]
-        emb[:, rows, cols] = g[:, (dy % qy)[:, None], (dx % qx)[None, :]]
-        self.kernel = scipy.fft.rfft2(emb, workers=1).real  # g is even: its DFT is real
-        self.shape = shape
-        self.grid = grid
-
-    def __call__(self, t: NDArray) -> NDArray:
-        ny, nx = self.shape
-        e = np.zeros((2,) + self.grid)
-        e[:, :ny, :nx] = t
-        f = scipy.fft.rfft2(e, workers=1)
-        gxx, gxy, gyy = self.kernel
-        out = np.stack([gxx * f[0] + gxy * f[1], gxy * f[0] + gyy * f[1]])
-        return scipy.fft.irfft2(out, s=self.grid, workers=1)[:, :ny, :nx]
-
-
-def traction_to_displacement(
-    traction: ArrayLike, pixel_um: float, model=None, *, periodic: bool = False
-) -> NDArray[np.float64]:
-    """The surface displacement (2, ny, nx) [µm] of a traction field on a grid (forward FTTC).
-
-    Parameters
-    ----------
-    traction : array_like, shape (2, ny, nx)
-        ``t_x, t_y`` [kPa], zero outside the grid.
-    pixel_um : float
-        Pixel size [µm].
-    model : substrate model, optional
-        Anything with ``fourier_kernel(k)``; default ``Layer()`` (SPEC §5).
-    periodic : bool
-        False (default): the aperiodic convolution with the band-limited
-        kernel (the traction is zero outside the grid; the model that
-        ``fttc(..., support=...)`` inverts). True: the periodic convolution
-        on the grid itself, ``ũ = G̃ t̃`` per DFT mode with the k = 0 and
-        Nyquist modes dropped (what ``fttc(..., pad="none")`` inverts
-        exactly).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> t = np.zeros((2, 16, 16)); t[0, 8, 6], t[0, 8, 10] = 1.0, -1.0
-    >>> u = traction_to_displacement(t, 1.0)
-    >>> bool(u[0, 8, 6] > 0 > u[0, 8, 10])          # the pulled points move inwards
-    True
-    """
-    px = _pixel(pixel_um)
-    t = _field(traction, "traction", "kPa")
-    mod = _model(model)
-    ny, nx = t.shape[1:]
-    if periodic:
-        spec = _spectrum(t, px, mod)
-        return _back(spec, spec.A * spec.lon, spec.B * spec.tra)
-    grid = _extend(t, "zero").shape[1:]
-    return _Aperiodic((ny, nx), px, mod, grid)(t)
+# -- the inversion -------------------------------------------------------------------------
 
 
 def _support(support, shape) -> NDArray[np.bool_] | None:
@@ -717,8 +283,8 @@ def _support(support, shape) -> NDArray[np.bool_] | None:
 def _constrained(
     u: NDArray,
     start: NDArray,
-    spec: _Spectrum,
-    op: _Aperiodic,
+    spec: Spectrum,
+    op: AperiodicConvolution,
     lam2: float,
     mask: NDArray,
     tol: float,
@@ -747,7 +313,7 @@ def _constrained(
         f = scipy.fft.rfft2(e, workers=1)
         lon = spec.ex * f[0] + spec.ey * f[1]
         tra = -spec.ey * f[0] + spec.ex * f[1]
-        return proj(_back(spec, pl * lon, pt * tra)[:, :ny, :nx])
+        return proj(field_from_spectra(spec, pl * lon, pt * tra)[:, :ny, :nx])
 
     rhs = proj(op(u))
     x = proj(start)
@@ -855,11 +421,11 @@ def fttc(
     >>> round(tf.contractile_moment, 1)
     100.8
     """
-    px = _pixel(pixel_um)
-    u = _field(displacement, "displacement", "µm")
-    org = _origin(origin)
+    px = check_pixel(pixel_um)
+    u = check_field(displacement, "displacement", "µm")
+    org = check_origin(origin)
     reg = _regularization(regularization)
-    mod = _model(model)
+    mod = check_model(model)
     sup = _support(support, u.shape[1:])
     if sup is not None:
         tol = float(tol)
@@ -868,7 +434,7 @@ def fttc(
         if int(max_iter) != max_iter or max_iter < 0:
             raise ParameterError(f"max_iter = {max_iter!r}; expected an integer >= 0")
     ny, nx = u.shape[1:]
-    spec = _spectrum(_extend(u, pad), px, mod)
+    spec = spectrum(extend(u, pad), px, mod)
     scale = _lambda(1.0, px, mod)
     info: dict = {"model": repr(mod), "pad": pad, "grid": spec.shape}
     if isinstance(reg, str):
@@ -881,11 +447,11 @@ def fttc(
     with np.errstate(invalid="ignore", divide="ignore"):
         fa = np.where(spec.live, a / (a * a + lam2), 0.0)
         fb = np.where(spec.live, b / (b * b + lam2), 0.0)
-    t = _back(spec, fa * spec.lon, fb * spec.tra)[:, :ny, :nx].copy()
+    t = field_from_spectra(spec, fa * spec.lon, fb * spec.tra)[:, :ny, :nx].copy()
     if sup is not None:
         if pad != "zero":  # the iteration lives on the zero-padded grid
-            spec = _spectrum(_extend(u, "zero"), px, mod)
-        op = _Aperiodic((ny, nx), px, mod, spec.shape)
+            spec = spectrum(extend(u, "zero"), px, mod)
+        op = AperiodicConvolution((ny, nx), px, mod, spec.shape)
         t, details = _constrained(u, t, spec, op, lam2, sup, tol, int(max_iter))
         info.update(support="fov" if isinstance(support, str) else "mask", **details)
     return TractionField(
@@ -896,150 +462,4 @@ def fttc(
         regularization=float(alpha),
         lambda_=float(alpha * scale),
         info=info,
-    )
-
-
-# -- comparison with the ground truth -----------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class TFMComparison:
-    """Recovered vs true traction measures (the output of :func:`compare`).
-
-    Attributes
-    ----------
-    total_force, total_force_true : float
-        ``∫|t| dA`` and ``Σ_k |f_C(k)|`` [nN] (with a mask: the FAs whose
-        nearest pixel is in it).
-    strain_energy, strain_energy_true : float
-        ``½ ∫ t·u dA`` and ``CoupledResult.strain_energy`` [nN·µm] (NaN
-        without a displacement field).
-    contractile_moment, contractile_moment_true : float
-        ``−tr M`` [nN·µm]; the true one with the FAs at their reference
-        positions X, the frame of the displacement field (the pixel grid).
-    contractile_moment_coupled : float
-        ``CoupledResult.contractile_moment``, with the FAs where the coupled
-        state has them (``√(1 + ε_A) X + u``): larger lever arms by the
-        pre-stretch, smaller by the inward FA displacements.
-    net_force : ndarray, shape (2,)
-        ``∫ t dA`` [nN] of the (masked) recovered field.
-    """
-
-    total_force: float
-    total_force_true: float
-    strain_energy: float
-    strain_energy_true: float
-    contractile_moment: float
-    contractile_moment_true: float
-    contractile_moment_coupled: float
-    net_force: NDArray[np.float64] = field(repr=False)
-
-    @property
-    def total_force_ratio(self) -> float:
-        """Recovered / true total force."""
-        return self.total_force / self.total_force_true
-
-    @property
-    def strain_energy_ratio(self) -> float:
-        """Recovered / true strain energy."""
-        return self.strain_energy / self.strain_energy_true
-
-    @property
-    def contractile_moment_ratio(self) -> float:
-        """Recovered / true (reference-frame) contractile moment."""
-        return self.contractile_moment / self.contractile_moment_true
-
-    def as_dict(self) -> dict:
-        """All fields and ratios as a flat dict of floats."""
-        out = {
-            k: float(getattr(self, k))
-            for k in (
-                "total_force", "total_force_true", "total_force_ratio",
-                "strain_energy", "strain_energy_true", "strain_energy_ratio",
-                "contractile_moment", "contractile_moment_true", "contractile_moment_ratio",
-                "contractile_moment_coupled",
-            )
-        }  # fmt: skip
-        out["net_force_x"], out["net_force_y"] = (float(v) for v in self.net_force)
-        return out
-
-
-def compare(
-    traction_field: TractionField,
-    coupled_result,
-    displacement: ArrayLike | None = None,
-    mask: ArrayLike | None = None,
-) -> TFMComparison:
-    """Recovered vs true total force, strain energy and contractile moment.
-
-    Parameters
-    ----------
-    traction_field : TractionField
-        From :func:`fttc`.
-    coupled_result : cellase.CoupledResult
-        The ground truth (FA forces f_C, substrate energy, FA positions).
-    displacement : array_like, shape (2, ny, nx), optional
-        The displacement for the strain energy [µm]; default the field the
-        tractions came from.
-    mask : array_like of bool, shape (ny, nx), optional
-        Integrate the recovered field over these pixels only (e.g. the cell
-        outline grown by a few µm); the true total force then counts the FAs
-        whose nearest pixel is in the mask. The true energy and moments are
-        always the whole cell's.
-
-    Returns
-    -------
-    TFMComparison
-
-    Notes
-    -----
-    ``coupled_result`` may be anything with ``fa_forces_cell`` (n, 2) [nN],
-    ``substrate.positions`` (n, 2) [µm], ``strain_energy`` [nN·µm] and
-    ``contractile_moment`` [nN·µm] (e.g. a bound substrate and its loads).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from types import SimpleNamespace
-    >>> from cellase.substrate import Layer
-    >>> f = np.array([[5.0, 0.0], [-5.0, 0.0]])          # nN, the cell pulls inwards
-    >>> sub = Layer().bind([[-10.0, 0.0], [10.0, 0.0]], orientations=f)
-    >>> truth = SimpleNamespace(fa_forces_cell=f, substrate=sub, contractile_moment=100.0,
-    ...                         strain_energy=sub.energy(sub.fa_displacements(f)))
-    >>> y, x = np.mgrid[-80:80, -80:80] * 0.5
-    >>> u = np.moveaxis(sub.surface_displacement(np.stack([x, y], axis=-1), f), -1, 0)
-    >>> c = compare(fttc(u, 0.5, origin=(-40.0, -40.0), support="fov"), truth)
-    >>> round(c.strain_energy_ratio, 2), round(c.contractile_moment_ratio, 2)
-    (0.93, 1.0)
-    """
-    if not isinstance(traction_field, TractionField):
-        raise ParameterError(
-            f"traction_field is a {type(traction_field).__name__}; expected a TractionField "
-            "(from fttc)"
-        )
-    tf = traction_field
-    m = _mask(mask, tf.shape)
-    if m is not None:
-        tf = tf.masked(m)
-    f = np.asarray(coupled_result.fa_forces_cell, dtype=float)
-    x_ref = np.asarray(coupled_result.substrate.positions, dtype=float)
-    mags = np.linalg.norm(f, axis=1)
-    if m is not None:
-        ij = np.rint((x_ref - np.asarray(tf.origin)) / tf.pixel_um).astype(int)[:, ::-1]
-        ny, nx = tf.shape
-        ok = (ij[:, 0] >= 0) & (ij[:, 0] < ny) & (ij[:, 1] >= 0) & (ij[:, 1] < nx)
-        inside = np.zeros(len(f), bool)
-        inside[ok] = m[ij[ok, 0], ij[ok, 1]]
-        mags = mags[inside]
-    u = displacement if displacement is not None else traction_field.displacement
-    energy = math.nan if u is None else tf.strain_energy(u)
-    return TFMComparison(
-        total_force=tf.total_force(),
-        total_force_true=float(mags.sum()),
-        strain_energy=energy,
-        strain_energy_true=float(coupled_result.strain_energy),
-        contractile_moment=tf.contractile_moment,
-        contractile_moment_true=float(-np.trace(first_moment(x_ref, f))),
-        contractile_moment_coupled=float(coupled_result.contractile_moment),
-        net_force=tf.net_force,
     )

@@ -48,14 +48,17 @@ About 15 s (coupling ~9 s, three registrations ~4 s):
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..checks import check_count, check_flag
 from ..errors import GeometryError, ParameterError
 from .markers import DEFAULT_DENSITY, PIXEL_UM, FieldOfView, random_markers
 from .strain import (
@@ -68,7 +71,11 @@ from .strain import (
     vicinity_polygon,
 )
 
-__all__ = ["TFMResult", "virtual_tfm", "DEFAULT_INTERVALS", "DEFAULT_MARKER_SETS"]
+if TYPE_CHECKING:
+    from .fttc import TFMComparison
+    from .registration import RegistrationResult
+
+__all__ = ["TFMOptions", "TFMResult", "virtual_tfm", "DEFAULT_INTERVALS", "DEFAULT_MARKER_SETS"]
 
 #: Final B-spline grid of the registration and of the direct projection (bUnwarpJ "very fine").
 DEFAULT_INTERVALS = 8
@@ -79,6 +86,109 @@ DEFAULT_INTERVALS = 8
 TRACTION_BUFFER_UM = 5.0
 #: Independent marker sets per load case (the reference used 3).
 DEFAULT_MARKER_SETS = 3
+
+
+@dataclass(frozen=True)
+class TFMOptions:
+    """The settings of one virtual TFM experiment, validated when made.
+
+    Every field is a keyword argument of :func:`virtual_tfm` (which documents
+    them); a job or a study builds one from its ``[tfm]`` table with
+    :meth:`from_mapping`, so a misspelt key or a bad value fails before any
+    cell is coupled. ``registration`` and ``fttc`` hold extra keyword
+    arguments of :func:`cellase.tfm.registration.register` and
+    :func:`cellase.tfm.fttc.fttc`; their names are checked against those
+    functions' signatures.
+
+    Examples
+    --------
+    >>> TFMOptions(marker_sets=2).marker_sets
+    2
+    >>> TFMOptions.from_mapping({"marker_set": 2})
+    Traceback (most recent call last):
+    ...
+    cellase.errors.ParameterError: unknown virtual TFM option(s) ['marker_set']; valid: \
+['density', 'diameter_px', 'direct', 'direct_stride', 'fttc', 'images', 'include_prestretch', \
+'intervals', 'keep_images', 'margin_um', 'marker_sets', 'noise', 'pixel_um', 'registration', \
+'traction', 'vicinity_scale']
+    """
+
+    images: bool = True
+    direct: bool = True
+    traction: bool = True
+    marker_sets: int = DEFAULT_MARKER_SETS
+    density: float = DEFAULT_DENSITY
+    diameter_px: float = 9.0
+    noise: float = 0.0
+    pixel_um: float = PIXEL_UM
+    intervals: int = DEFAULT_INTERVALS
+    vicinity_scale: float = 2.0
+    margin_um: float = 5.0
+    direct_stride: int = 4
+    include_prestretch: bool = True
+    registration: dict[str, Any] = field(default_factory=dict)
+    fttc: dict[str, Any] = field(default_factory=dict)
+    keep_images: bool = False
+
+    def __post_init__(self):
+        put = object.__setattr__
+        for name in ("images", "direct", "traction", "include_prestretch", "keep_images"):
+            put(self, name, check_flag(getattr(self, name), name))
+        if not (self.images or self.direct):
+            raise ParameterError("images=False and direct=False: nothing to measure")
+        for name in ("marker_sets", "intervals", "direct_stride"):
+            put(self, name, check_count(getattr(self, name), name, 1))
+        noise = self.noise
+        if isinstance(noise, bool) or not (
+            isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0
+        ):
+            raise ParameterError(f"noise = {noise!r}; expected a finite value >= 0 (× spot peak)")
+        put(self, "registration", _keyword_table(self.registration, "registration"))
+        put(self, "fttc", _keyword_table(self.fttc, "fttc"))
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any] | None) -> TFMOptions:
+        """Options from a ``[tfm]`` table; unknown keys raise ParameterError naming them."""
+        data = dict(data or {})
+        valid = sorted(f.name for f in fields(cls))
+        unknown = sorted(set(data) - set(valid))
+        if unknown:
+            raise ParameterError(f"unknown virtual TFM option(s) {unknown}; valid: {valid}")
+        return cls(**data)
+
+    def replace(self, **changes) -> TFMOptions:
+        """A copy with some fields changed (validated like the original)."""
+        return self.from_mapping({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (every field)."""
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["registration"], out["fttc"] = dict(self.registration), dict(self.fttc)
+        return out
+
+
+def _keyword_table(table, name: str) -> dict[str, Any]:
+    """A table of extra keyword arguments of register() or fttc(), names checked."""
+    if table is None:
+        return {}
+    if not isinstance(table, Mapping):
+        raise ParameterError(f"{name} = {table!r}; expected a table of keyword arguments")
+    if name == "registration":
+        from .registration import register as target
+    else:
+        from .fttc import fttc as target
+    params = inspect.signature(target).parameters
+    own = {"origin"} if name == "fttc" else set()  # set by virtual_tfm itself
+    valid = sorted(
+        k for k, p in params.items() if p.kind is inspect.Parameter.KEYWORD_ONLY and k not in own
+    )
+    unknown = sorted(set(table) - set(valid))
+    if unknown:
+        raise ParameterError(
+            f"unknown {name} option(s) {unknown} of cellase.tfm.{name}.{target.__name__}; "
+            f"valid: {valid}"
+        )
+    return dict(table)
 
 
 @dataclass
@@ -101,7 +211,7 @@ class TFMResult:
         Δε_A from the images, one per marker set (empty without images).
     strain_images : (ny, nx) array or None
         The first marker set's registered area-strain map.
-    registration : RegistrationResult or None
+    registration : cellase.tfm.registration.RegistrationResult or None
         The first marker set's registration.
     registration_error_um : list of float
         Per marker set: RMS difference [µm] over the vicinity between the
@@ -111,9 +221,9 @@ class TFMResult:
         The first marker set's reference and deformed positions [µm].
     images : tuple of two (ny, nx) arrays or None
         The first marker set's reference and deformed images (``keep_images``).
-    traction : dict or None
+    traction : cellase.tfm.fttc.TFMComparison or None
         FTTC of the first set against the true FA forces
-        (:func:`cellase.tfm.fttc.compare`).
+        (:func:`cellase.tfm.fttc.compare`; ``.as_dict()`` for a flat dict).
     timings : dict
         Wall time per stage [s].
     settings : dict
@@ -127,12 +237,12 @@ class TFMResult:
     strain_direct: NDArray | None = field(default=None, repr=False)
     measures: list[AreaStrainMeasure] = field(default_factory=list)
     strain_images: NDArray | None = field(default=None, repr=False)
-    registration: Any = field(default=None, repr=False)
+    registration: RegistrationResult | None = field(default=None, repr=False)
     registration_error_um: list[float] = field(default_factory=list)
     markers: NDArray | None = field(default=None, repr=False)
     markers_deformed: NDArray | None = field(default=None, repr=False)
     images: tuple[NDArray, NDArray] | None = field(default=None, repr=False)
-    traction: dict | None = None
+    traction: TFMComparison | None = None
     timings: dict[str, float] = field(default_factory=dict)
     settings: dict[str, Any] = field(default_factory=dict)
 
@@ -176,12 +286,6 @@ def _outline(result) -> NDArray[np.float64]:
     return np.asarray(info["cellase_membrane"], dtype=float)
 
 
-def _check_count(value, name: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
-        raise ParameterError(f"{name} = {value!r}; expected an integer >= {low}")
-    return int(value)
-
-
 def _traction_model(substrate):
     """The linear layer model FTTC inverts for this substrate (its own, or the FE block's)."""
     from ..substrate import FEBlock, HalfSpace, Layer
@@ -196,25 +300,11 @@ def _traction_model(substrate):
 
 def virtual_tfm(
     result,
+    options: TFMOptions | None = None,
     *,
     outline=None,
-    images: bool = True,
-    direct: bool = True,
-    traction: bool = True,
-    marker_sets: int = DEFAULT_MARKER_SETS,
     seed: int | np.random.SeedSequence | None = 0,
-    density: float = DEFAULT_DENSITY,
-    diameter_px: float = 9.0,
-    noise: float = 0.0,
-    pixel_um: float = PIXEL_UM,
-    intervals: int = DEFAULT_INTERVALS,
-    vicinity_scale: float = 2.0,
-    margin_um: float = 5.0,
-    direct_stride: int = 4,
-    include_prestretch: bool = True,
-    registration: dict | None = None,
-    fttc: dict | None = None,
-    keep_images: bool = False,
+    **kwargs,
 ) -> TFMResult:
     """Replay the TFM experiment on a coupled cell and return Δε_A.
 
@@ -222,17 +312,20 @@ def virtual_tfm(
     ----------
     result : cellase.CoupledResult
         The cell on its substrate (:func:`cellase.couple`).
+    options : TFMOptions, optional
+        The experiment's settings (default ``TFMOptions()``); any of its
+        fields may also be given as a keyword argument, which overrides it.
     outline : (k, 2) array, optional
         The cell outline [µm, reference frame]; default the membrane polygon
         ``result.atoms.info["cellase_membrane"]``.
+    seed : int or SeedSequence
+        Seed of the marker sets (set k uses ``SeedSequence(seed).spawn``'s
+        k-th child): the same seed gives the same markers.
     images, direct, traction : bool
         Which measures to compute (module docstring); ``traction`` needs
         ``images``.
     marker_sets : int
         Independent marker sets (default 3).
-    seed : int or SeedSequence
-        Seed of the marker sets (set k uses ``SeedSequence(seed).spawn``'s
-        k-th child): the same seed gives the same markers.
     density : float
         Markers per µm² (:data:`cellase.tfm.markers.DEFAULT_DENSITY`).
     diameter_px : float
@@ -262,21 +355,31 @@ def virtual_tfm(
     Returns
     -------
     TFMResult
+
+    Raises
+    ------
+    ParameterError
+        An unknown option or a bad value (:class:`TFMOptions`).
     """
     from .bspline import BSplineGrid
 
-    for name, flag in (("images", images), ("direct", direct), ("traction", traction)):
-        if not isinstance(flag, bool | np.bool_):
-            raise ParameterError(f"{name} = {flag!r}; expected True or False")
-    if traction and not images:
-        traction = False  # nothing to invert without registered images
-    if not (images or direct):
-        raise ParameterError("images=False and direct=False: nothing to measure")
-    marker_sets = _check_count(marker_sets, "marker_sets", 1)
-    if not (isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0):
-        raise ParameterError(f"noise = {noise!r}; expected a finite value >= 0 (× spot peak)")
-    direct_stride = _check_count(direct_stride, "direct_stride", 1)
-    intervals = _check_count(intervals, "intervals", 1)
+    if options is None:
+        opts = TFMOptions.from_mapping(kwargs)
+    elif not isinstance(options, TFMOptions):
+        raise ParameterError(f"options = {options!r}; expected a TFMOptions")
+    else:
+        opts = options.replace(**kwargs) if kwargs else options
+    images, direct, marker_sets = opts.images, opts.direct, opts.marker_sets
+    traction = opts.traction and images  # nothing to invert without registered images
+    density, diameter_px, noise, pixel_um = (
+        opts.density,
+        opts.diameter_px,
+        opts.noise,
+        opts.pixel_um,
+    )
+    intervals, vicinity_scale, margin_um = opts.intervals, opts.vicinity_scale, opts.margin_um
+    direct_stride, include_prestretch = opts.direct_stride, opts.include_prestretch
+    registration, fttc, keep_images = opts.registration, opts.fttc, opts.keep_images
     settings = dict(
         images=images,
         direct=direct,
@@ -369,7 +472,7 @@ def virtual_tfm(
         model = _traction_model(result.substrate)
         tf = run_fttc(u_reg, pixel_um, model, origin=fov.origin, **(fttc or {}))
         near = outline_mask(poly, fov, TRACTION_BUFFER_UM)
-        out.traction = compare(tf, result, displacement=u_reg, mask=near).as_dict()
+        out.traction = compare(tf, result, displacement=u_reg, mask=near)
         timings["traction"] = time.perf_counter() - t0
     out.timings = timings
     return out

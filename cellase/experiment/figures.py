@@ -1,5 +1,7 @@
 """Figures of a main-job results file (``cellase tfm``), drawn from the HDF5 alone.
 
+The layout read here is :mod:`cellase.experiment.store`'s.
+
 :func:`write_figures` writes, in a folder:
 
 * ``cell_NNN.png`` per cell, one row per load case: the relaxed network over
@@ -22,6 +24,7 @@ import h5py
 import numpy as np
 
 from ..errors import FileFormatError
+from .store import FORMATS
 
 __all__ = ["write_figures"]
 
@@ -176,13 +179,11 @@ def write_figures(path: str | os.PathLike, folder: str | os.PathLike) -> list[Pa
     FileFormatError
         ``path`` is not a ``cellase tfm`` results file.
     """
-    from .job import FORMAT
-
     out = Path(os.fspath(folder))
     out.mkdir(parents=True, exist_ok=True)
     written = []
     with h5py.File(os.fspath(path), "r") as f:
-        if f.attrs.get("format") != FORMAT:
+        if f.attrs.get("format") != FORMATS["tfm"][0]:
             raise FileFormatError(f"{path} is not a cellase tfm results file")
         for name in sorted(k for k in f if k.startswith("cell_")):
             written.append(_cell_figure(f[name], out / f"{name}.png"))

@@ -1,0 +1,246 @@
+"""One case of an experiment: a cell (of one variant) in one load case, computed end to end.
+
+:class:`Case` says what to compute — picklable, it is what a worker
+receives; :func:`execute` computes it (build the network, draw per-bond
+variability, couple it to the substrate, replay virtual TFM) and returns
+the :class:`~cellase.experiment.records.CaseRecord` that the store writes.
+The main job and the study make their cases the same way, so a study's
+control equals the main job for the same seed.
+
+Seeds
+-----
+Cell i is built with seed ``seed + i`` in every variant; the marker sets of
+a case come from ``SeedSequence((seed, i, round(ε · 10⁶)))`` and the
+per-bond draw from ``SeedSequence((seed, i, crc32(variant)))`` (common
+random numbers: differences between variants are not sampling noise).
+
+Examples
+--------
+>>> case = Case(Variant("main"), cell=0, cell_seed=0, area_strain=0.1)
+>>> case.key, type(make_substrate("layer")).__name__
+('main/cell_000/area_strain_0.1', 'Layer')
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import zlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import ParameterError
+from ..tfm.pipeline import TFMOptions, TFMResult, virtual_tfm
+from .records import CaseRecord, TableRow, case_record
+
+__all__ = [
+    "DEFAULT_SUBSTRATE",
+    "SUBSTRATES",
+    "Case",
+    "Variant",
+    "apply_cov",
+    "case_seed",
+    "cov_seed",
+    "execute",
+    "make_substrate",
+    "run_case",
+]
+
+#: Substrate names of the CLI → constructor (default: "layer", chosen by benchmarks/substrates.py).
+SUBSTRATES = {
+    "layer": ("Layer", {}),
+    "halfspace": ("HalfSpace", {}),
+    "fe": ("FEBlock", {}),
+    "fe-neo-hookean": ("FEBlock", {"material": "neo-hookean"}),
+}
+DEFAULT_SUBSTRATE = "layer"
+#: Coupling schemes a job may name (:func:`cellase.couple`).
+METHODS = ("monolithic", "lm")
+
+
+def make_substrate(name):
+    """A substrate model from its CLI name (:data:`SUBSTRATES`) or a model instance."""
+    from .. import substrate as sub
+
+    if isinstance(name, sub.SubstrateModel):
+        return name
+    if name not in SUBSTRATES:
+        raise ParameterError(f"substrate = {name!r}; expected one of {sorted(SUBSTRATES)}")
+    cls, kwargs = SUBSTRATES[name]
+    return getattr(sub, cls)(**kwargs)
+
+
+def check_method(method) -> str:
+    """A coupling scheme name of :data:`METHODS`, else ParameterError."""
+    if method not in METHODS:
+        raise ParameterError(f"method = {method!r}; expected 'monolithic' or 'lm'")
+    return method
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One parameter set: overrides of the input and per-class CoV of K_t, K_c."""
+
+    name: str
+    overrides: dict[str, Any] = field(default_factory=dict)
+    cov: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        """JSON-able form."""
+        return {"name": self.name, "overrides": dict(self.overrides), "cov": dict(self.cov)}
+
+
+@dataclass(frozen=True)
+class Case:
+    """One case: a variant, a cell, a load case, and how to compute it (picklable).
+
+    Attributes
+    ----------
+    variant : Variant
+    cell : int
+        Cell index i.
+    cell_seed : int
+        Seed of the network (``seed + i``).
+    area_strain : float
+        Load case ε_A.
+    seed : int
+        The job's base seed (marker sets, per-bond draws).
+    input : path, mapping or None
+        Cell input (default: the shipped HUVEC input).
+    substrate : str or SubstrateModel
+    method : str
+        Coupling scheme.
+    options : TFMOptions
+        The virtual TFM settings.
+    """
+
+    variant: Variant
+    cell: int
+    cell_seed: int
+    area_strain: float
+    seed: int = 0
+    input: Any = None
+    substrate: Any = DEFAULT_SUBSTRATE
+    method: str = "monolithic"
+    options: TFMOptions = field(default_factory=TFMOptions)
+
+    @property
+    def key(self) -> str:
+        """``variant/cell_NNN/area_strain_ε``: the case's name."""
+        return f"{self.variant.name}/cell_{self.cell:03d}/area_strain_{self.area_strain:g}"
+
+
+def apply_cov(atoms, cov: Mapping[str, float], seed) -> None:
+    """Draw each bond's K_t, K_c of the given classes with a coefficient of variation.
+
+    ``K = K̄ (1 + CoV z)`` with one standard normal z per bond for both
+    K_t and K_c, negatives set to 0 (SPEC §8), in place.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from cellase.build import endothelial_cell
+    >>> from cellase.topology import get_bonds
+    >>> cell = endothelial_cell(seed=1)
+    >>> apply_cov(cell, {"cortex": 0.3}, seed=0)
+    >>> b = get_bonds(cell)
+    >>> cortex = b.fibre_class == 0
+    >>> k = b.k_t[cortex]
+    >>> round(float(k.std() / k.mean()), 1), bool(np.allclose(b.k_c[cortex], 0.1 * k))
+    (0.3, True)
+    """
+    from ..materials import FIBRE_CLASSES
+    from ..topology import get_bonds, update_bonds
+
+    if not cov:
+        return
+    b = get_bonds(atoms)
+    rng = np.random.default_rng(seed)
+    z = rng.standard_normal(len(b.k_t))  # one draw per bond, whatever the classes
+    k_t = np.array(b.k_t, dtype=float)
+    k_c = np.array(b.k_c, dtype=float)
+    for cls, c in cov.items():
+        sel = b.fibre_class == FIBRE_CLASSES.index(cls)
+        factor = np.maximum(1.0 + c * z[sel], 0.0)
+        k_t[sel] *= factor
+        k_c[sel] *= factor
+    update_bonds(atoms, k_t=k_t, k_c=k_c)
+
+
+def cov_seed(case: Case) -> np.random.SeedSequence:
+    """Seed of a case's per-bond draw: the job seed, the cell and the variant, not ε."""
+    return np.random.SeedSequence((case.seed, case.cell, zlib.crc32(case.variant.name.encode())))
+
+
+def case_seed(case: Case) -> np.random.SeedSequence:
+    """Seed of a case's marker sets: the job seed, the cell and the load case."""
+    return np.random.SeedSequence((case.seed, case.cell, round(case.area_strain * 1e6)))
+
+
+def run_case(
+    cell,
+    area_strain: float,
+    substrate,
+    *,
+    seed,
+    method: str = "monolithic",
+    options: TFMOptions | None = None,
+) -> tuple[Any, TFMResult]:
+    """Couple one cell at one area strain and replay TFM on it.
+
+    Returns ``(coupled, tfm)``: the :class:`~cellase.CoupledResult` and the
+    :class:`~cellase.tfm.TFMResult` (its ``timings`` start with ``couple``).
+    """
+    from ..coupling import couple
+
+    t0 = time.perf_counter()
+    coupled = couple(cell, substrate, area_strain=area_strain, method=method)
+    t_couple = time.perf_counter() - t0
+    tfm = virtual_tfm(coupled, options, seed=seed)
+    tfm.timings = {"couple": t_couple, **tfm.timings}
+    return coupled, tfm
+
+
+def execute(case: Case) -> CaseRecord:
+    """Compute one case (in whatever process the executor chose); return its record."""
+    from ..build import endothelial_cell
+    from ..materials import load_params
+    from ..topology import summary
+
+    t0 = time.perf_counter()
+    params = load_params(case.input, overrides=case.variant.overrides)
+    cell = endothelial_cell(params=params, seed=case.cell_seed)
+    apply_cov(cell, case.variant.cov, cov_seed(case))
+    t_gen = time.perf_counter() - t0
+    coupled, tfm = run_case(
+        cell,
+        case.area_strain,
+        make_substrate(case.substrate),
+        seed=case_seed(case),
+        method=case.method,
+        options=case.options,
+    )
+    tfm.timings = {"generation": t_gen, **tfm.timings}
+    info = summary(cell)
+    n_sf = info["fibres"].get("ventral_sf", 0) + info["fibres"].get("perinuclear_sf", 0)
+    row = TableRow(
+        cell=case.cell,
+        seed=case.cell_seed,
+        n_fa=len(coupled.fa_indices),
+        n_sf=n_sf,
+        area_strain=float(case.area_strain),
+        converged=bool(coupled.converged),
+        R_cell=float(coupled.R_cell),
+        mean_fa_force=float(coupled.mean_fa_force),
+        strain_energy=float(coupled.strain_energy),
+        contractile_moment=float(coupled.contractile_moment),
+        delta_eps_A=tfm.delta_eps_A,
+        delta_eps_A_spread=tfm.delta_eps_A_spread,
+        delta_eps_A_direct=tfm.delta_eps_A_direct,
+        wall_time=float(sum(tfm.timings.values())),
+        variant=case.variant.name,
+    )
+    return case_record(coupled, tfm, row, built=cell, pid=os.getpid())

@@ -1,0 +1,114 @@
+"""Where the cases run: this process, a process pool, any executor, or a Dask cluster.
+
+:func:`run_cases` is the one submit / ``as_completed`` / cancel loop of every
+front end: it hands each :class:`~cellase.experiment.case.Case` to
+:func:`~cellase.experiment.case.execute` on the chosen executor and gives
+each finished record, in the calling process, to a callback (which writes it
+to the store at once). Results never depend on the executor or the worker
+count: each case carries its own seeds.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+import sys
+from collections.abc import Callable, Sequence
+
+from ..checks import check_count
+from ..errors import ParameterError
+from .case import Case, execute
+from .records import CaseRecord
+
+__all__ = ["make_executor", "progress_bar", "run_cases"]
+
+
+def make_executor(workers: int | None = None, scheduler=None):
+    """``(executor, owned)``: the executor to use and what the caller must close afterwards.
+
+    ``scheduler`` (a Dask address or ``distributed.Client``) runs on that
+    cluster; otherwise a spawn-context process pool of ``workers`` processes
+    (default: the CPUs this process may use). ``(None, None)`` means: run in
+    this process (``workers == 1``).
+    """
+    if scheduler is not None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise ParameterError(
+                "scheduler= needs Dask distributed: pip install 'cellase[dask]'"
+            ) from None
+        client = scheduler if isinstance(scheduler, Client) else Client(scheduler)
+        return client.get_executor(), client if client is not scheduler else None
+    n = workers if workers is not None else len(os.sched_getaffinity(0))
+    if n == 1:
+        return None, None
+    import multiprocessing as mp
+
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one BLAS thread per worker process
+    pool = cf.ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
+    return pool, pool
+
+
+def progress_bar(total: int, initial: int, unit: str, desc: str, enabled: bool = True):
+    """A tqdm bar on stderr (or None when disabled)."""
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, unit=unit, desc=desc, file=sys.stderr, smoothing=0.1)
+
+
+def run_cases(
+    cases: Sequence[Case],
+    finished: Callable[[CaseRecord], None],
+    *,
+    workers: int | None = None,
+    executor: cf.Executor | None = None,
+    scheduler=None,
+) -> None:
+    """Compute every case and pass each record to ``finished`` as it arrives.
+
+    Parameters
+    ----------
+    cases : sequence of Case
+        What to compute.
+    finished : callable
+        Called in this process with each :class:`CaseRecord` (in completion order).
+    workers : int, optional
+        Size of the default process pool (default: the CPUs this process may
+        use; 1 runs in this process, as does a single case).
+    executor : concurrent.futures.Executor, optional
+        Run on this executor instead (not shut down here).
+    scheduler : str or distributed.Client, optional
+        Run on a Dask cluster.
+
+    An exception (or KeyboardInterrupt) cancels the cases not yet started and
+    propagates; records already passed to ``finished`` stay written.
+    """
+    if workers is not None:
+        check_count(workers, "workers", 1)
+    if not cases:
+        return
+    owned = None
+    if executor is None and (len(cases) > 1 or scheduler is not None):
+        executor, owned = make_executor(workers, scheduler)
+    try:
+        if executor is None:
+            for case in cases:
+                finished(execute(case))
+            return
+        futures = [executor.submit(execute, case) for case in cases]
+        try:
+            for fut in cf.as_completed(futures):
+                finished(fut.result())
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+    finally:
+        if owned is not None:
+            if isinstance(owned, cf.Executor):
+                owned.shutdown(wait=True, cancel_futures=True)
+            else:
+                owned.close()

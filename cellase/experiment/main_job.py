@@ -1,0 +1,218 @@
+"""The main job: virtual TFM of random cells in both load cases (``cellase tfm``).
+
+:func:`run` builds ``cells`` random networks from an input file (cell i with
+seed ``seed + i``), couples each to the substrate at every area strain
+(default 0 and 0.1), replays the TFM experiment
+(:func:`~cellase.tfm.virtual_tfm`), prints one table row per cell and load
+case and the means, and writes every finished case to the results store
+(:mod:`cellase.experiment.store`, which documents the HDF5 layout) at once.
+Rerunning with the same settings skips the cases already in the file (an
+interrupted run resumes); a file of other settings, of another job or of
+another program is refused unless ``overwrite=True``. The main job is a
+one-variant study: its cases are the control's of a study with the same
+seed.
+
+Examples
+--------
+One cell, the direct measure only, nothing written (about 10 s):
+
+>>> from cellase.tfm import run
+>>> table = run(cells=1, area_strains=(0.0,), out=None, images=False,
+...             progress=False, verbose=False)                   # doctest: +SKIP
+>>> round(table.rows[0]["delta_eps_A_direct"], 4)                 # doctest: +SKIP
+0.0265
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+from ..checks import check_area_strains, check_count
+from ..tfm.pipeline import DEFAULT_MARKER_SETS, TFMOptions
+from .case import Case, Variant, check_method, make_substrate
+from .executor import progress_bar, run_cases
+from .records import CaseRecord
+from .store import ResultsStore, read
+from .tables import TFMTable
+
+__all__ = ["load", "run"]
+
+
+def load(path: str | os.PathLike) -> TFMTable:
+    """Read the table of a main-job results file (:func:`run`'s ``out``).
+
+    Raises
+    ------
+    FileFormatError
+        The file is not a ``cellase tfm`` results file.
+    """
+    job = read(path, "tfm")
+    return TFMTable(rows=job.rows, settings=job.settings, path=job.path)
+
+
+def _settings_key(settings: dict) -> str:
+    """What must match for finished cases in a file to be reused (all but the cell count)."""
+    return json.dumps({k: v for k, v in settings.items() if k != "cells"}, sort_keys=True)
+
+
+def run(
+    input=None,
+    *,
+    cells: int = 5,
+    seed: int = 0,
+    substrate="layer",
+    area_strains: Sequence[float] = (0.0, 0.1),
+    out: str | os.PathLike | None = "results.h5",
+    images: bool = True,
+    direct: bool = True,
+    traction: bool = True,
+    marker_sets: int = DEFAULT_MARKER_SETS,
+    method: str = "monolithic",
+    overrides: dict | None = None,
+    tfm_options: Mapping | TFMOptions | None = None,
+    figures: bool | str | os.PathLike = True,
+    workers: int | None = None,
+    overwrite: bool = False,
+    progress: bool = True,
+    verbose: bool = True,
+) -> TFMTable:
+    """Run the main job: ``cells`` random cells × load cases, coupled, through virtual TFM.
+
+    Parameters
+    ----------
+    input : path, mapping or None
+        Cell input file (default: the shipped ``inputs/huvec.toml``).
+    cells : int
+        Number of random cells; cell i is built with seed ``seed + i``.
+    seed : int
+        Base seed of the networks and of the marker sets.
+    substrate : str or SubstrateModel
+        ``"layer"`` (default, chosen by the substrate benchmark), ``"halfspace"``,
+        ``"fe"`` or ``"fe-neo-hookean"``, or a model instance.
+    area_strains : sequence of float
+        Load cases (default 0 and 0.1).
+    out : path or None
+        HDF5 results file (:mod:`cellase.experiment.store`); ``None`` keeps
+        nothing on disk. Finished cases in an existing file of the same job
+        are reused.
+    images, direct, traction : bool
+        Stages of :func:`~cellase.tfm.virtual_tfm` (``images=False`` skips
+        markers, images, registration and traction recovery).
+    marker_sets : int
+        Independent marker sets per case (3).
+    method : {"monolithic", "lm"}
+        Coupling scheme (:func:`cellase.couple`).
+    overrides : dict, optional
+        Parameter overrides of the input (as ``--set``).
+    tfm_options : mapping or TFMOptions, optional
+        Further settings of :func:`~cellase.tfm.virtual_tfm`
+        (:class:`~cellase.tfm.TFMOptions`), checked before any work.
+    figures : bool or path
+        Write the figures (next to ``out``, in ``<out stem>_figures/``, or in
+        the folder given); needs ``out``.
+    workers : int, optional
+        Worker processes for the cases (default: the CPUs this process may
+        use; 1 runs everything in this process). Results do not depend on it.
+    overwrite : bool
+        Replace an existing ``out`` that holds something else (default: refuse it).
+    progress, verbose : bool
+        Progress bar (stderr) and printed table (stdout).
+
+    Returns
+    -------
+    TFMTable
+
+    Raises
+    ------
+    ParameterError
+        A bad argument, or ``out`` exists and is not this job's file.
+    """
+    from ..materials import load_params
+
+    cells = check_count(cells, "cells", 1)
+    seed = check_count(seed, "seed", 0)
+    eps_list = list(check_area_strains(area_strains))
+    method = check_method(method)
+    if workers is not None:
+        check_count(workers, "workers", 1)
+    model = make_substrate(substrate)
+    params = load_params(input, overrides=overrides)
+    base = tfm_options.to_dict() if isinstance(tfm_options, TFMOptions) else {}
+    given = {} if isinstance(tfm_options, TFMOptions) else dict(tfm_options or {})
+    flags = dict(images=images, direct=direct, traction=traction, marker_sets=marker_sets)
+    options = TFMOptions.from_mapping({**base, **flags, **given})
+    settings = {
+        "input": params.source,
+        "overrides": dict(overrides or {}),
+        "cells": cells,
+        "seed": seed,
+        "substrate": repr(model),
+        "area_strains": eps_list,
+        "method": method,
+        "tfm": options.to_dict(),
+    }
+    path = None if out is None else Path(os.fspath(out))
+    store = (
+        None
+        if path is None
+        else ResultsStore(path, "tfm", settings, _settings_key(settings), overwrite=overwrite)
+    )
+    say = print if verbose else (lambda *a, **k: None)
+    say(f"cellase tfm: {params.source}, {cells} cell(s), seed {seed}, substrate {model!r}")
+    variant = Variant("main", dict(overrides or {}))
+    cases = [
+        Case(variant, i, seed + i, eps, seed, input, model, method, options)
+        for i in range(cells)
+        for eps in eps_list
+    ]
+    wanted = {(c.cell, c.area_strain) for c in cases}
+    stored = [] if store is None else load(path).rows
+    rows = {(r.cell, r.area_strain): r for r in stored if (r.cell, r.area_strain) in wanted}
+    todo = [c for c in cases if (c.cell, c.area_strain) not in rows]
+    bar = progress_bar(len(cases), 0, "case", "cellase tfm", progress)
+    write = bar.write if bar is not None else say
+    if verbose:
+        write(TFMTable.header())
+    for key in sorted(rows):
+        if verbose:
+            write(TFMTable.format_row(rows[key]))
+        if bar is not None:
+            bar.update(1)
+
+    def finished(rec: CaseRecord) -> None:
+        if store is not None:
+            store.write(rec)
+        rows[(rec.row.cell, rec.row.area_strain)] = rec.row
+        if verbose:
+            write(TFMTable.format_row(rec.row))
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        run_cases(todo, finished, workers=workers)
+    finally:
+        if bar is not None:
+            bar.close()
+    table = TFMTable(
+        rows=[rows[(c.cell, c.area_strain)] for c in cases],
+        settings=settings,
+        path=None if path is None else str(path),
+    )
+    for line in table.summary_lines():
+        say(line)
+    if figures and path is not None:
+        from .figures import write_figures
+
+        folder = (
+            Path(os.fspath(figures))
+            if not isinstance(figures, bool)
+            else path.with_name(path.stem + "_figures")
+        )
+        written = write_figures(path, folder)
+        say(f"written: {path} and {len(written)} figures in {folder}/")
+    elif path is not None:
+        say(f"written: {path}")
+    return table
