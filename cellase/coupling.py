@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -62,7 +63,7 @@ from .errors import ConvergenceError, ParameterError, TopologyError
 from .linalg import factorize
 from .optimize import CHOLMOD_MODE, Newton
 from .relaxation import fa_stretch, relax
-from .substrate.base import BoundSubstrate, SubstrateModel
+from .substrate.base import BoundSubstrate, SubstrateModel, first_moment
 from .substrate.calculator import SubstrateCalculator
 from .substrate.linearized import LinearizedSubstrate
 
@@ -182,11 +183,9 @@ class CoupledResult:
         ``x`` the FA position relative to the FA centroid, ``f`` the force
         the cell applies to the substrate (f_C). For forces in balance it
         does not depend on the origin. The one definition is
-        :func:`cellase.tfm.fttc.first_moment` (shared with TFM's
+        :func:`cellase.substrate.base.first_moment` (shared with TFM's
         :attr:`~cellase.tfm.fttc.TractionField.dipole_moment`).
         """
-        from .tfm.fttc import first_moment  # lazy: cellase.tfm is a later stage of the pipeline
-
         return first_moment(self.atoms.positions[self.fa_indices, :2], self.fa_forces_cell)
 
     @property
@@ -498,8 +497,18 @@ def couple(
     if "fa" not in cell.arrays or not np.any(cell.arrays["fa"]):
         raise TopologyError("the cell has no FA nodes (atoms.arrays['fa']): nothing to couple")
     t0 = time.perf_counter()
-    # both methods start from the cell relaxed on its FAs at λX (the uncoupled problem)
-    rigid = relax(cell, area_strain, fmax=0.1 * tol, raise_on_failure=True)
+    # both methods start from the cell relaxed on its FAs at λX (the uncoupled problem), aimed
+    # at 0.1 tol; a start that stalls short of that (Newton can cycle near 1e-7 nN on bonds at
+    # the law's kink) is still a good start as long as it is within the coupled tolerance
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"relax\(engine=", category=RuntimeWarning)
+        rigid = relax(cell, area_strain, fmax=0.1 * tol)
+    if not rigid.residual < tol:
+        raise ConvergenceError(
+            f"couple: the uncoupled start (relax on the held FAs) stopped after "
+            f"{rigid.n_iter} iterations at a residual of {rigid.residual:.3e} nN > "
+            f"tol = {tol:g} nN"
+        )
     sub = _bind(cell, substrate, area_strain, orientations, rigid.fa_forces)
     work = rigid.atoms.copy()  # prepared, relaxed, FAs held by FixAtoms; no calculator
     fa = rigid.fa_indices

@@ -202,8 +202,9 @@ def test_other_study_in_the_file_is_refused(tmp_path):
     out = tmp_path / "s.h5"
     with h5py.File(out, "w") as f:
         f.attrs["format"] = "cellase-study"
+        f.attrs["format_version"] = 2
         f.attrs["settings_key"] = "something else"
-    with pytest.raises(ParameterError, match="different study"):
+    with pytest.raises(ParameterError, match="holds a different job"):
         cellase.study.run(small_overrides(fast_study()), out, workers=1, progress=False)
     other = tmp_path / "other.h5"
     with h5py.File(other, "w") as f:
@@ -253,6 +254,11 @@ def test_resume_after_interruption(tmp_path):
     assert all(after[k] == v for k, v in before.items())  # not redone
 
 
+def _is_case(name: str, obj) -> bool:
+    """A case group (``…/cell_NNN/area_strain_ε``) of the store's layout."""
+    return isinstance(obj, h5py.Group) and name.rsplit("/", 1)[-1].startswith("area_strain_")
+
+
 def _complete(path) -> int:
     try:
         return len(_finished_stamps(path))
@@ -268,7 +274,7 @@ def _finished_stamps(path) -> dict:
             runs.visititems(
                 lambda n, g: (
                     out.__setitem__(n, g.attrs["finished"])
-                    if isinstance(g, h5py.Group) and g.attrs.get("complete", False)
+                    if _is_case(n, g) and g.attrs.get("complete", False)
                     else None
                 )
             )
@@ -314,9 +320,7 @@ def test_process_pool_and_dask_give_identical_results(tmp_path):
 
 def _groups(f):
     out = []
-    f["runs"].visititems(
-        lambda n, g: out.append(g) if isinstance(g, h5py.Group) and "complete" in g.attrs else None
-    )
+    f["runs"].visititems(lambda n, g: out.append(g) if _is_case(n, g) else None)
     return out
 
 

@@ -282,6 +282,55 @@ def test_run_resumes_finished_cases(small_run, tmp_path):
         assert a["delta_eps_A"] == b["delta_eps_A"]  # same seeds, same result
 
 
+def test_damaged_results_file_keeps_its_intact_cases(small_run, tmp_path):
+    """A file of the same job with a damaged case: the intact case is kept, the other redone."""
+    import shutil
+
+    table, out = small_run
+    copy = tmp_path / "damaged.h5"
+    shutil.copy(out, copy)
+    with h5py.File(copy) as f:
+        chunk = f["cell_000/area_strain_0.1/maps/strain_images"].id.get_chunk_info(0)
+        kept = f["cell_000/area_strain_0"].attrs["finished"]
+        damaged = f["cell_000/area_strain_0.1"].attrs["finished"]
+        strain = f["cell_000/area_strain_0.1/maps/strain_images"][()]
+    with open(copy, "r+b") as fh:  # garbage over the start of one compressed chunk
+        fh.seek(chunk.byte_offset)
+        fh.write(b"\xff" * min(chunk.size, 512))
+    with h5py.File(copy) as f, pytest.raises(OSError):
+        f["cell_000/area_strain_0.1/maps/strain_images"][()]
+    again = cellase.tfm.run(out=copy, figures=False, **SMALL_RUN)
+    with h5py.File(copy) as f:
+        assert f["cell_000/area_strain_0"].attrs["finished"] == kept
+        assert f["cell_000/area_strain_0.1"].attrs["finished"] != damaged  # recomputed
+        assert np.array_equal(f["cell_000/area_strain_0.1/maps/strain_images"][()], strain)
+    assert [r.as_dict() for r in again.rows] == [
+        {**r.as_dict(), "wall_time": a.wall_time}
+        for r, a in zip(table.rows, again.rows, strict=True)
+    ]
+
+
+def test_unfinished_cell_network_is_redone(small_run, tmp_path):
+    """A cell group without its completion mark (killed while writing the network)."""
+    import shutil
+
+    table, out = small_run
+    copy = tmp_path / "cut.h5"
+    shutil.copy(out, copy)
+    with h5py.File(copy, "a") as f:
+        f["cell_000"].attrs["complete"] = False
+        del f["cell_000/network/arrays"]
+        cases = ("area_strain_0", "area_strain_0.1")
+        stamps = [f[f"cell_000/{c}"].attrs["finished"] for c in cases]
+    again = cellase.tfm.run(out=copy, figures=False, **SMALL_RUN)
+    with h5py.File(copy) as f:
+        assert f["cell_000"].attrs["complete"]
+        assert len(cellase.io.read_group(f["cell_000/network"])) > 0
+        for c, stamp in zip(cases, stamps, strict=True):
+            assert f[f"cell_000/{c}"].attrs["finished"] != stamp
+    assert [r.delta_eps_A for r in again.rows] == [r.delta_eps_A for r in table.rows]
+
+
 def test_load_rejects_other_files(tmp_path):
     p = tmp_path / "other.h5"
     with h5py.File(p, "w") as f:

@@ -44,9 +44,10 @@ groups) are read by :func:`read`.
 
 Rules
 -----
-* **Complete last.** A group (a cell's network, a case) is written whole and
-  then marked ``complete``; anything without the mark is absent: it is
-  recomputed and rewritten on resume.
+* **Complete last.** A group (a cell with its network, a case) is written
+  whole and then marked ``complete``; anything without the mark is absent: it
+  is recomputed and rewritten on resume (a cell whose network is unfinished
+  is redone with all its cases).
 * **Resume.** Opening an existing file of the same job (same kind, same
   ``settings_key``: everything but the number of cells) keeps its finished
   cases; the front end computes only the rest.
@@ -346,8 +347,11 @@ class ResultsStore:
                 raise self._refuse(f"{holds}, not {what}")
             version = f.attrs.get("format_version")
             if version != FORMAT_VERSION:
+                version = version.item() if hasattr(version, "item") else version
+                written = "no format_version" if version is None else f"format_version {version}"
                 raise self._refuse(
-                    f"has format_version {version!r}; this cellase writes {FORMAT_VERSION}"
+                    f"has {written}, written by another cellase; this one writes "
+                    f"{FORMAT_VERSION} (cellase.tfm.load and cellase.study.load read both)"
                 )
             key = f.attrs.get("settings_key")
             if key != self.settings_key:
@@ -374,10 +378,11 @@ class ResultsStore:
     def _scan_cell(self, variant: str, root: h5py.Group, name: str, damaged: list[str]) -> None:
         try:
             cg = root[name]
+            if not cg.attrs.get("complete", False):
+                return  # its network was not finished: the whole cell is redone
             cell = int(cg.attrs["cell"])
-            if cg.attrs.get("complete", False):
-                _check_readable(cg["network"])
-                self._cells.add((variant, cell))
+            _check_readable(cg["network"])
+            self._cells.add((variant, cell))
             cases = [g for _, g in _cases_of(cg)]
         except _READ_ERRORS:
             damaged.append(f"{root.name.rstrip('/')}/{name}")

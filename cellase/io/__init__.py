@@ -16,19 +16,11 @@ Everything is importable from ``cellase.io`` itself.
 Examples
 --------
 >>> import tempfile, pathlib
->>> import numpy as np
->>> from ase import Atoms
->>> from cellase import io, topology
->>> atoms = Atoms(positions=[[0, 0, 0], [1, 0, 0], [1, 1, 0]])
->>> _ = topology.set_bonds(atoms, i=[0, 1], j=[1, 2], fibre_class="cortex",
-...                        activation=0.95, k_t=29.1, k_c=2.91)
+>>> from cellase import build, io
+>>> cell = build.endothelial_cell(seed=1)
 >>> d = pathlib.Path(tempfile.mkdtemp())
->>> io.write(d / "cell.h5", atoms)
->>> back = io.read(d / "cell.h5")
->>> np.array_equal(back.positions, atoms.positions)
-True
->>> types = io.write_lammps_data(d / "cell.data", atoms)
->>> types.bond_types[1]
+>>> io.write(d / "cell.h5", cell)                      # cellase.io.hdf5
+>>> io.write_lammps_data(d / "cell.data", cell).bond_types[1]   # cellase.io.lammps_data
 'cortex'
 """
 

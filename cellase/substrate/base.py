@@ -67,11 +67,47 @@ from ..errors import GeometryError, ParameterError
 
 __all__ = [
     "BoundSubstrate",
+    "first_moment",
     "LinearBoundSubstrate",
     "Prestretch",
     "SubstrateModel",
     "orientation_angles",
 ]
+
+
+def first_moment(
+    points: ArrayLike, forces: ArrayLike, centre: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """First moment of point forces ``M_ij = Σ_k (x_k − c)_i f_kj`` [nN·µm].
+
+    The one definition, used by ``CoupledResult.dipole_moment`` and by TFM's
+    traction measures (:mod:`cellase.tfm.traction`).
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 2)
+        Where the forces act [µm].
+    forces : array_like, shape (n, 2)
+        The forces [nN] (for TFM: the force the cell applies to the substrate).
+    centre : array_like, shape (2,), optional
+        The reference point c [µm]; default the (unweighted) centroid of the
+        points. For forces in balance M does not depend on it.
+
+    Returns
+    -------
+    ndarray, shape (2, 2)
+        ``−tr M`` is the contractile moment (positive for inward forces).
+
+    Examples
+    --------
+    >>> M = first_moment([[-1.0, 0.0], [1.0, 0.0]], [[1.0, 0.0], [-1.0, 0.0]])
+    >>> M.tolist(), float(-np.trace(M))                # a contractile pair
+    ([[-2.0, 0.0], [0.0, 0.0]], 2.0)
+    """
+    x = np.asarray(points, dtype=float)
+    f = np.asarray(forces, dtype=float)
+    c = x.mean(axis=0) if centre is None else np.asarray(centre, dtype=float)
+    return np.einsum("ki,kj->ij", x - c, f)
 
 
 def orientation_angles(orientations: ArrayLike | None, positions: NDArray) -> NDArray[np.float64]:

@@ -1,10 +1,11 @@
 """A traction field on a pixel grid and its measures (:class:`TractionField`).
 
 The output of :func:`cellase.tfm.fttc.fttc`: total force, net force,
-strain energy, first (dipole) and contractile moments, with the one
-definition of the first moment of point forces (:func:`first_moment`, also
-used by ``CoupledResult.dipole_moment``). Definitions and the grid
-convention: the module docstring of :mod:`cellase.tfm.fttc`. Units: µm,
+strain energy, first (dipole) and contractile moments (the one definition
+of the first moment of point forces, :func:`first_moment`, lives in
+:mod:`cellase.substrate.base`: ``CoupledResult.dipole_moment`` uses it
+too). Definitions and the grid convention: the module docstring of
+:mod:`cellase.tfm.fttc`. Units: µm,
 kPa (= nN/µm²), nN, nN·µm.
 """
 
@@ -18,43 +19,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..checks import check_positive
 from ..errors import ParameterError
+from ..substrate.base import first_moment
 
 __all__ = ["TractionField", "first_moment"]
-
-
-# -- one definition of the first moment ----------------------------------------------------
-
-
-def first_moment(
-    points: ArrayLike, forces: ArrayLike, centre: ArrayLike | None = None
-) -> NDArray[np.float64]:
-    """First moment of point forces ``M_ij = Σ_k (x_k − c)_i f_kj`` [nN·µm].
-
-    Parameters
-    ----------
-    points : array_like, shape (n, 2)
-        Where the forces act [µm].
-    forces : array_like, shape (n, 2)
-        The forces [nN] (for TFM: the force the cell applies to the substrate).
-    centre : array_like, shape (2,), optional
-        The reference point c [µm]; default the (unweighted) centroid of the
-        points. For forces in balance M does not depend on it.
-
-    Returns
-    -------
-    ndarray, shape (2, 2)
-        ``−tr M`` is the contractile moment (positive for inward forces).
-
-    Examples
-    --------
-    >>> M = first_moment([[-1.0, 0.0], [1.0, 0.0]], [[1.0, 0.0], [-1.0, 0.0]])
-    >>> M.tolist(), float(-np.trace(M))                # a contractile pair
-    ([[-2.0, 0.0], [0.0, 0.0]], 2.0)
-    """
-    x = np.asarray(points, dtype=float)
-    f = np.asarray(forces, dtype=float)
-    c = x.mean(axis=0) if centre is None else np.asarray(centre, dtype=float)
-    return np.einsum("ki,kj->ij", x - c, f)
 
 
 # -- validation ----------------------------------------------------------------------------
