@@ -231,7 +231,7 @@ class SPDFactor:
     >>> SPDFactor(sp.csc_matrix([[1.0, 2.0], [2.0, 1.0]]), "superlu")
     Traceback (most recent call last):
     ...
-    cellase.linalg.NotPositiveDefiniteError: 1 pivots of the matrix are <= 0
+    cellase.errors.NotPositiveDefiniteError: 1 pivots of the matrix are <= 0
     """
 
     def __init__(

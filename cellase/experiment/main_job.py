@@ -109,7 +109,8 @@ def run(
         Parameter overrides of the input (as ``--set``).
     tfm_options : mapping or TFMOptions, optional
         Further settings of :func:`~cellase.tfm.virtual_tfm`
-        (:class:`~cellase.tfm.TFMOptions`), checked before any work.
+        (:class:`~cellase.tfm.TFMOptions`; they take precedence over the four
+        flags above), checked before any work.
     figures : bool or path
         Write the figures (next to ``out``, in ``<out stem>_figures/``, or in
         the folder given); needs ``out``.
@@ -140,10 +141,10 @@ def run(
         check_count(workers, "workers", 1)
     model = make_substrate(substrate)
     params = load_params(input, overrides=overrides)
-    base = tfm_options.to_dict() if isinstance(tfm_options, TFMOptions) else {}
-    given = {} if isinstance(tfm_options, TFMOptions) else dict(tfm_options or {})
     flags = dict(images=images, direct=direct, traction=traction, marker_sets=marker_sets)
-    options = TFMOptions.from_mapping({**base, **flags, **given})
+    if isinstance(tfm_options, TFMOptions):
+        tfm_options = tfm_options.to_dict()
+    options = TFMOptions.from_mapping({**flags, **dict(tfm_options or {})})
     settings = {
         "input": params.source,
         "overrides": dict(overrides or {}),
@@ -168,9 +169,13 @@ def run(
         for i in range(cells)
         for eps in eps_list
     ]
-    wanted = {(c.cell, c.area_strain) for c in cases}
     stored = [] if store is None else load(path).rows
-    rows = {(r.cell, r.area_strain): r for r in stored if (r.cell, r.area_strain) in wanted}
+    rows = {
+        (r.cell, r.area_strain): r
+        for r in stored
+        if store.is_done(variant.name, r.cell, r.area_strain)
+        and any(c.cell == r.cell and c.area_strain == r.area_strain for c in cases)
+    }
     todo = [c for c in cases if (c.cell, c.area_strain) not in rows]
     bar = progress_bar(len(cases), 0, "case", "cellase tfm", progress)
     write = bar.write if bar is not None else say

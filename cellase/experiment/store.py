@@ -242,8 +242,14 @@ def read(path: str | os.PathLike, kind: str) -> StoredJob:
             )
         settings = json.loads(f.attrs["settings"] if "settings" in f.attrs else f.attrs["study"])
         rows, timings = [], []
+        marked = version >= 2  # format 1 had no completion mark on the cell groups
         for variant, root in _roots(f, kind):
-            cases = [(cg, g) for cg, g in _cases(root) if g.attrs.get("complete", False)]
+            cases = [
+                (cg, g)
+                for cg, g in _cases(root)
+                if g.attrs.get("complete", False)
+                and (cg.attrs.get("complete", False) or not marked)
+            ]
             cases.sort(key=lambda c: (c[0].name, float(c[1].attrs["area_strain"])))
             for _, g in cases:
                 try:
