@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -500,9 +499,7 @@ def couple(
     # both methods start from the cell relaxed on its FAs at λX (the uncoupled problem), aimed
     # at 0.1 tol; a start that stalls short of that (Newton can cycle near 1e-7 nN on bonds at
     # the law's kink) is still a good start as long as it is within the coupled tolerance
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r"relax\(engine=", category=RuntimeWarning)
-        rigid = relax(cell, area_strain, fmax=0.1 * tol)
+    rigid = relax(cell, area_strain, fmax=0.1 * tol, warn=False)
     if not rigid.residual < tol:
         raise ConvergenceError(
             f"couple: the uncoupled start (relax on the held FAs) stopped after "

@@ -190,6 +190,7 @@ def relax(
     convention: str | None = None,
     logfile: str | None = None,
     raise_on_failure: bool = False,
+    warn: bool = True,
 ) -> RelaxResult:
     """Relax an activated cell network on prescribed FA displacements.
 
@@ -242,6 +243,9 @@ def relax(
     raise_on_failure : bool
         Raise :class:`~cellase.errors.ConvergenceError` instead of warning
         when ``fmax`` is not reached.
+    warn : bool
+        Warn (``RuntimeWarning``) when ``fmax`` is not reached; ``False`` for
+        a caller that checks ``converged`` itself.
 
     Returns
     -------
@@ -317,7 +321,8 @@ def relax(
         )
         if raise_on_failure:
             raise ConvergenceError(msg)
-        warnings.warn(msg, RuntimeWarning, stacklevel=2)
+        if warn:
+            warnings.warn(msg, RuntimeWarning, stacklevel=2)
     fa_idx = np.flatnonzero(work.arrays["fa"])
     edge_idx = np.empty(0, dtype=np.int64)
     if fixed_edge:
