@@ -200,7 +200,8 @@ def test_file_layout(tmp_path):
     atoms = make_network(5, n=10, m=12)
     io.write(tmp_path / "net.h5", atoms)
     with h5py.File(tmp_path / "net.h5", "r") as f:
-        assert f.attrs["cellase_format"] == 1 == io.FORMAT_VERSION
+        assert f.attrs["cellase_format"] == 2 == io.FORMAT_VERSION
+        assert len(f.attrs["cellase_sha256"]) == 64  # the checksum of the whole group
         assert f.attrs["n_atoms"] == 10
         assert json.loads(f.attrs["info_keys"]) == list(atoms.info)
         assert list(f["arrays"]) == [h5name(k) for k in atoms.arrays]
@@ -363,8 +364,8 @@ def test_read_errors(tmp_path):
     io.write(damaged, make_network(13, n=4, m=3))
     with h5py.File(damaged, "a") as f:
         del f["topology/r0"]
-    with pytest.raises(io.FileFormatError, match="r0"):
-        io.read(damaged)
+    with pytest.raises(io.FileFormatError, match="group /topology is damaged"):
+        io.read(damaged)  # a member gone: the group's checksum no longer matches
     assert issubclass(io.FileFormatError, ValueError)
 
 

@@ -331,6 +331,62 @@ def test_unfinished_cell_network_is_redone(small_run, tmp_path):
     assert [r.delta_eps_A for r in again.rows] == [r.delta_eps_A for r in table.rows]
 
 
+def test_results_file_fuzz(small_run, tmp_path):
+    """Random 1–4 KiB overwrites and truncations: a read raises FileFormatError or is exact."""
+    table, out = small_run
+    data = out.read_bytes()
+    rng = np.random.default_rng(15)
+    errors = 0
+    for k in range(50):
+        damaged = bytearray(data)
+        if k % 5 == 4:  # every fifth: truncated
+            damaged = damaged[: int(rng.integers(0, len(data)))]
+        else:
+            size = int(rng.integers(1024, 4097))
+            offset = int(rng.integers(0, len(data) - size))
+            damaged[offset : offset + size] = rng.integers(0, 256, size, dtype=np.uint8).tobytes()
+        p = tmp_path / "fuzz.h5"
+        p.write_bytes(bytes(damaged))
+        try:
+            back = cellase.tfm.load(p)
+        except FileFormatError:
+            errors += 1
+            continue
+        assert [r.as_dict() for r in back.rows] == [r.as_dict() for r in table.rows], k
+    assert errors >= 10
+
+
+def _datasets(path) -> dict:
+    out = {}
+    with h5py.File(path) as f:
+        f.visititems(
+            lambda n, o: out.__setitem__(n, o[()]) if isinstance(o, h5py.Dataset) else None
+        )
+    return out
+
+
+def test_same_results_for_any_worker_count(small_run, tmp_path):
+    """One process with the machine's default BLAS threads == the 2-worker pool, bit for bit."""
+    import os
+    import subprocess
+    import sys
+
+    _, out = small_run
+    serial = tmp_path / "serial.h5"
+    script = (
+        f"import sys; sys.path.insert(0, {os.path.dirname(__file__)!r})\n"
+        "import cellase.tfm\n"
+        "from test_tfm import SMALL_RUN\n"
+        f"cellase.tfm.run(out={str(serial)!r}, figures=False, workers=1, **SMALL_RUN)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    subprocess.run([sys.executable, "-c", script], env=env, check=True, timeout=600)
+    a, b = _datasets(out), _datasets(serial)
+    assert a.keys() == b.keys()
+    differ = [k for k in a if np.asarray(a[k]).tobytes() != np.asarray(b[k]).tobytes()]
+    assert differ == []
+
+
 def test_load_rejects_other_files(tmp_path):
     p = tmp_path / "other.h5"
     with h5py.File(p, "w") as f:

@@ -205,7 +205,19 @@ def run_case(
 
 
 def execute(case: Case) -> CaseRecord:
-    """Compute one case (in whatever process the executor chose); return its record."""
+    """Compute one case (in whatever process the executor chose); return its record.
+
+    The case runs with one BLAS / OpenMP thread in every process (this one, a
+    pool's worker, a Dask worker), so its numbers do not depend on where it ran:
+    a multi-threaded BLAS sums in another order and moves results by ulps.
+    """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return _execute(case)
+
+
+def _execute(case: Case) -> CaseRecord:
     from ..build import endothelial_cell
     from ..materials import load_params
     from ..topology import summary

@@ -88,6 +88,7 @@ from typing import Any
 import h5py
 
 from ..errors import FileFormatError, ParameterError
+from ..io.integrity import LIBVER, READ_ERRORS, read_errors, seal, verify
 from ..version import __version__
 from .records import SCALARS, CaseRecord, TableRow
 
@@ -101,7 +102,6 @@ FORMATS = {
     "tfm": ("cellase-tfm", "a cellase tfm results file"),
     "study": ("cellase-study", "a cellase study file"),
 }
-_READ_ERRORS = (OSError, KeyError, ValueError, RuntimeError, TypeError)
 _COMPRESSION = dict(compression="gzip", compression_opts=4, shuffle=True)
 
 
@@ -170,18 +170,6 @@ def _roots(f: h5py.File, kind: str) -> Iterator[tuple[str, h5py.Group]]:
         yield "main", f
 
 
-def _check_readable(group: h5py.Group) -> None:
-    """Read every dataset and attribute of a group (raises on damage)."""
-
-    def visit(_name, obj):
-        dict(obj.attrs)
-        if isinstance(obj, h5py.Dataset):
-            obj[()]
-
-    dict(group.attrs)
-    group.visititems(visit)
-
-
 def row_from_group(g: h5py.Group, variant: str = "main") -> TableRow:
     """The table row of a finished case group."""
     return TableRow(
@@ -229,7 +217,7 @@ def read(path: str | os.PathLike, kind: str) -> StoredJob:
         f = h5py.File(p, "r")
     except OSError as exc:
         raise FileFormatError(f"{p} is not {what}: it cannot be read as HDF5 ({exc})") from None
-    with f:
+    with f, read_errors(p):
         if f.attrs.get("format") != fmt:
             raise FileFormatError(
                 f"{p} is not {what} (format attribute {f.attrs.get('format')!r}, expected {fmt!r})"
@@ -251,12 +239,13 @@ def read(path: str | os.PathLike, kind: str) -> StoredJob:
                 and (cg.attrs.get("complete", False) or not marked)
             ]
             cases.sort(key=lambda c: (c[0].name, float(c[1].attrs["area_strain"])))
-            for _, g in cases:
-                try:
+            for cg, g in cases:
+                with read_errors(p, g.name):
+                    if marked:  # format 1 had no checksums
+                        verify(cg, str(p), only=("network",))
+                        verify(g, str(p))
                     rows.append(row_from_group(g, variant))
                     timings.append(json.loads(g.attrs["timings"]))
-                except _READ_ERRORS as exc:
-                    raise FileFormatError(f"{p}: case {g.name} cannot be read ({exc})") from None
     return StoredJob(kind, settings, rows, timings, str(p))
 
 
@@ -324,7 +313,7 @@ class ResultsStore:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.new")
         fmt, _ = FORMATS[self.kind]
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w", libver=LIBVER) as f:
             f.attrs["format"] = fmt
             f.attrs["format_version"] = FORMAT_VERSION
             f.attrs["cellase_version"] = __version__
@@ -377,7 +366,7 @@ class ResultsStore:
     def _scan_roots(self, f: h5py.File, damaged: list[str]):
         try:
             return list(_roots(f, self.kind))
-        except _READ_ERRORS:
+        except READ_ERRORS:
             damaged.append("/runs")
             return []
 
@@ -387,25 +376,25 @@ class ResultsStore:
             if not cg.attrs.get("complete", False):
                 return  # its network was not finished: the whole cell is redone
             cell = int(cg.attrs["cell"])
-            _check_readable(cg["network"])
+            verify(cg, only=("network",))
             self._cells.add((variant, cell))
             cases = [g for _, g in _cases_of(cg)]
-        except _READ_ERRORS:
+        except READ_ERRORS:
             damaged.append(f"{root.name.rstrip('/')}/{name}")
             return
         for g in cases:
             try:
                 if not g.attrs.get("complete", False):
                     continue
-                _check_readable(g)
+                verify(g)
                 self.done.add((variant, cell, float(g.attrs["area_strain"])))
-            except _READ_ERRORS:
+            except READ_ERRORS:
                 damaged.append(g.name)
 
     def _rebuild(self, damaged: list[str]) -> None:
         """Copy the intact, complete groups into a new file that replaces the damaged one."""
         tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.repair")
-        with h5py.File(self.path, "r") as src, h5py.File(tmp, "w") as dst:
+        with h5py.File(self.path, "r") as src, h5py.File(tmp, "w", libver=LIBVER) as dst:
             for key, value in src.attrs.items():
                 dst.attrs[key] = value
             for variant, cell in sorted(self._cells):
@@ -446,7 +435,7 @@ class ResultsStore:
         row = record.row
         cell_path = f"{_variant_root(self.kind, row.variant)}/cell_{row.cell:03d}".lstrip("/")
         stamp = finished or datetime.datetime.now(datetime.UTC).isoformat()
-        with h5py.File(self.path, "a") as f:
+        with h5py.File(self.path, "a", libver=LIBVER) as f:
             if (row.variant, row.cell) not in self._cells:
                 if cell_path in f:  # an unfinished write of an interrupted run
                     del f[cell_path]
@@ -455,6 +444,7 @@ class ResultsStore:
                     cg.attrs[key] = int(row[key])
                 cg.attrs["area_um2"] = record.area_um2
                 io.write_group(cg.create_group("network"), record.built)
+                seal(cg, only=("network",))  # its cases seal themselves
                 cg.attrs["complete"] = True
                 self._cells.add((row.variant, row.cell))
             cg = f[cell_path]
@@ -474,5 +464,6 @@ class ResultsStore:
                 for key, value in attrs.items():
                     grp.attrs[key] = value
             io.write_group(g.create_group("relaxed"), record.relaxed)
+            seal(g)
             g.attrs["complete"] = True  # set last: a case without it is redone
         self.done.add((row.variant, row.cell, row.area_strain))

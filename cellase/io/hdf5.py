@@ -1,4 +1,4 @@
-"""The cellase HDF5 network file (format version 1): :func:`write`, :func:`read`.
+"""The cellase HDF5 network file (format version 2): :func:`write`, :func:`read`.
 
 :func:`write` / :func:`read` store one network (an :class:`ase.Atoms` with
 its :class:`~cellase.topology.Topology`) so that it comes back bit for bit:
@@ -10,7 +10,10 @@ constraints. :func:`write_group` / :func:`read_group` do the same inside any
 Layout of a network group (the file root for :func:`write`)::
 
     /                                    attributes (metadata):
-        cellase_format   int64           1 (this layout); readers refuse newer
+        cellase_format   int64           2 (this layout; 1: the same without
+                                         checksums); readers refuse newer
+        cellase_sha256   str             digest of the whole group (every dataset
+                                         carries its own too): cellase.io.integrity
         cellase_version  str             package version that wrote the file
         n_atoms          int64           number of atoms
         cell             float64 (3, 3)  atoms.cell [µm]
@@ -99,6 +102,7 @@ from numpy.typing import NDArray
 from ..errors import FileFormatError
 from ..topology import TOPOLOGY_KEY, Topology
 from .common import PathLike, atomic_path, package_version
+from .integrity import LIBVER, READ_ERRORS, read_errors, seal, verify
 
 __all__ = [
     "FORMAT_VERSION",
@@ -110,7 +114,7 @@ __all__ = [
 ]
 
 #: Version of the HDF5 layout written by :func:`write` (root attribute ``cellase_format``).
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 # --------------------------------------------------------------------------
@@ -377,6 +381,7 @@ def _write_plan(group: h5py.Group, atoms: Atoms, plan: _Plan) -> None:
             g.attrs["json"] = data
         else:
             g.create_dataset("indices", data=data)
+    seal(group)  # last: the digests cover everything above
 
 
 def _check_format(group: h5py.Group, where: str) -> None:
@@ -418,10 +423,13 @@ def read_group(group: h5py.Group) -> Atoms:
     See :func:`write_group`.
     """
     where = f"{group.file.filename}:{group.name}"
-    _check_format(group, where)
+    with read_errors(group.file.filename, group.name):
+        _check_format(group, where)
+        if int(group.attrs["cellase_format"]) >= 2:
+            verify(group)
     try:
         return _read_group(group, where)
-    except (KeyError, ValueError, TypeError) as exc:
+    except READ_ERRORS as exc:
         if isinstance(exc, FileFormatError):
             raise
         raise FileFormatError(f"{where}: damaged cellase network ({exc})") from exc
@@ -527,7 +535,10 @@ def write(path: PathLike, atoms: Atoms, *, overwrite: bool = True) -> None:
     [100.0]
     """
     plan = _plan(atoms)
-    with atomic_path(path, overwrite) as tmp, h5py.File(tmp, "w", track_order=True) as f:
+    with (
+        atomic_path(path, overwrite) as tmp,
+        h5py.File(tmp, "w", track_order=True, libver=LIBVER) as f,
+    ):
         _write_plan(f, atoms, plan)
 
 
@@ -565,5 +576,7 @@ def read(path: PathLike) -> Atoms:
         raise IsADirectoryError(errno.EISDIR, "is a directory, not a network file", str(p))
     if not h5py.is_hdf5(p):
         raise FileFormatError(f"{p} is not an HDF5 file (not a cellase network file)")
-    with h5py.File(p, "r") as f:
+    with read_errors(p):
+        f = h5py.File(p, "r")
+    with f:
         return read_group(f)
