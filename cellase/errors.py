@@ -46,3 +46,10 @@ class NotPositiveDefiniteError(CellaseError, ArithmeticError, RuntimeError):
     ``RuntimeError`` (as SuperLU's "exactly singular"), so that existing
     ``except`` clauses for either keep catching it.
     """
+
+
+class Interrupted(KeyboardInterrupt):
+    """A job stopped by the user (Ctrl-C, SIGINT); the message says what was saved.
+
+    A ``KeyboardInterrupt``, so that code which stops on Ctrl-C still does.
+    """

@@ -12,15 +12,16 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 
 from ..checks import check_count
-from ..errors import ParameterError
+from ..errors import Interrupted, ParameterError
 from .case import Case, execute
 from .records import CaseRecord
 
-__all__ = ["make_executor", "progress_bar", "run_cases"]
+__all__ = ["interrupted", "make_executor", "progress_bar", "run_cases"]
 
 
 def make_executor(workers: int | None = None, scheduler=None):
@@ -46,8 +47,30 @@ def make_executor(workers: int | None = None, scheduler=None):
     import multiprocessing as mp
 
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one BLAS thread per worker process
-    pool = cf.ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"))
+    pool = cf.ProcessPoolExecutor(
+        max_workers=n, mp_context=mp.get_context("spawn"), initializer=ignore_sigint
+    )
     return pool, pool
+
+
+def ignore_sigint() -> None:
+    """Pool workers ignore Ctrl-C: the calling process decides (and stops them)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _abandon(owned) -> None:
+    """Stop an owned executor now: queued cases are dropped, running ones killed."""
+    if isinstance(owned, cf.ProcessPoolExecutor):
+        # the running cases are abandoned: a rerun redoes them (nothing of theirs was written);
+        # Python < 3.14 has no public way to stop a pool's workers
+        workers = getattr(owned, "_processes", None) or {}
+        for proc in list(workers.values()):
+            proc.terminate()
+        owned.shutdown(wait=False, cancel_futures=True)
+    elif isinstance(owned, cf.Executor):
+        owned.shutdown(wait=False, cancel_futures=True)
+    elif owned is not None:
+        owned.close()
 
 
 def progress_bar(total: int, initial: int, unit: str, desc: str, enabled: bool = True):
@@ -83,8 +106,10 @@ def run_cases(
     scheduler : str or distributed.Client, optional
         Run on a Dask cluster.
 
-    An exception (or KeyboardInterrupt) cancels the cases not yet started and
-    propagates; records already passed to ``finished`` stay written.
+    An exception or KeyboardInterrupt cancels the cases not yet started,
+    stops the workers of a pool this function made (the running cases are
+    abandoned at once) and propagates; records already passed to ``finished``
+    stay written.
     """
     if workers is not None:
         check_count(workers, "workers", 1)
@@ -105,10 +130,22 @@ def run_cases(
         except BaseException:
             for fut in futures:
                 fut.cancel()
+            _abandon(owned)
+            owned = None
             raise
     finally:
-        if owned is not None:
-            if isinstance(owned, cf.Executor):
-                owned.shutdown(wait=True, cancel_futures=True)
-            else:
-                owned.close()
+        if isinstance(owned, cf.Executor):
+            owned.shutdown(wait=True, cancel_futures=True)
+        elif owned is not None:
+            owned.close()
+
+
+def interrupted(saved: int, total: int, path) -> Interrupted:
+    """The one line a front end reports when Ctrl-C stopped it."""
+    if path is None:
+        return Interrupted(
+            f"interrupted: {saved} of {total} cases finished; none saved (no output file)"
+        )
+    return Interrupted(
+        f"interrupted: {saved} of {total} cases saved in {path}; rerun the same command to resume"
+    )

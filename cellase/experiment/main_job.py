@@ -33,7 +33,7 @@ from pathlib import Path
 from ..checks import check_area_strains, check_count
 from ..tfm.pipeline import DEFAULT_MARKER_SETS, TFMOptions
 from .case import Case, Variant, check_method, make_substrate
-from .executor import progress_bar, run_cases
+from .executor import interrupted, progress_bar, run_cases
 from .records import CaseRecord
 from .store import ResultsStore, read
 from .tables import TFMTable
@@ -198,6 +198,8 @@ def run(
 
     try:
         run_cases(todo, finished, workers=workers)
+    except KeyboardInterrupt:
+        raise interrupted(len(rows), len(cases), path) from None
     finally:
         if bar is not None:
             bar.close()
