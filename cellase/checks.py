@@ -29,6 +29,7 @@ from .errors import ParameterError
 
 __all__ = [
     "as_points",
+    "as_python_number",
     "check_area_strain",
     "check_area_strains",
     "check_count",
@@ -36,6 +37,8 @@ __all__ = [
     "check_patch_size",
     "check_poisson",
     "check_positive",
+    "check_seed",
+    "check_tolerance",
 ]
 
 
@@ -58,6 +61,94 @@ def check_positive(value, name: str, unit: str) -> float:
     if not math.isfinite(x) or x <= 0.0:
         raise ParameterError(f"{name} = {value!r} must be a finite number > 0 {unit}".rstrip())
     return x
+
+
+def as_python_number(value) -> int | float | None:
+    """The Python ``int`` or ``float`` of a real number (NumPy scalars too), else None.
+
+    Bools (Python's and NumPy's), strings, complex numbers, arrays and
+    everything else give None, so callers word their own error. A NumPy float
+    narrower than float64 (float16, float32) becomes the shortest decimal that
+    identifies it — ``np.float32(0.9)`` gives ``0.9``, the number that was
+    meant, not its binary expansion 0.8999999761581421 — so a value stored from
+    it is the one the Python number gives.
+
+    Examples
+    --------
+    >>> as_python_number(np.float32(0.9)), as_python_number(np.int64(5)), as_python_number("5")
+    (0.9, 5, None)
+    >>> as_python_number(True) is None
+    True
+    """
+    if isinstance(value, bool | np.bool_):
+        return None
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, np.floating) and value.dtype.itemsize < 8:
+        return float(str(value))
+    if isinstance(value, float | np.floating):
+        return float(value)
+    return None
+
+
+def check_tolerance(value, name: str, unit: str = "nN") -> float:
+    """A convergence tolerance as a float: a real number (NumPy's too), finite and > 0.
+
+    Unlike :func:`check_positive` it takes no strings: a tolerance comes from
+    code, and ``inf`` (which would report convergence at any residual) is
+    refused.
+
+    Examples
+    --------
+    >>> check_tolerance(np.float32(0.001), "fmax")
+    0.001
+    >>> check_tolerance(float("inf"), "fmax")
+    Traceback (most recent call last):
+    ...
+    cellase.errors.ParameterError: fmax = inf must be a finite number > 0 [nN]
+    """
+    x = as_python_number(value)
+    try:
+        ok = x is not None and math.isfinite(x) and x > 0
+    except OverflowError:  # an int too large for a float
+        ok = False
+    if not ok:
+        raise ParameterError(f"{name} = {value!r} must be a finite number > 0 [{unit}]")
+    return float(x)
+
+
+#: What :func:`check_seed` accepts besides None and integers, by default.
+SEED_OBJECTS: tuple[type, ...] = (
+    np.random.Generator,
+    np.random.SeedSequence,
+    np.random.BitGenerator,
+)
+
+
+def check_seed(seed, name: str = "seed", accept: tuple[type, ...] = SEED_OBJECTS):
+    """A random seed: None, an integer >= 0 (NumPy's too, returned as ``int``), or an
+    instance of one of ``accept`` (returned as is), else ParameterError.
+
+    ``accept`` lists the NumPy random objects the caller can use (default
+    :data:`SEED_OBJECTS`: a Generator, SeedSequence or BitGenerator, all of which
+    ``numpy.random.default_rng`` takes); ``()`` for integers only.
+
+    Examples
+    --------
+    >>> check_seed(np.int64(5)), check_seed(None)
+    (5, None)
+    >>> check_seed(-1, accept=(np.random.SeedSequence,))  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    cellase.errors.ParameterError: seed = -1; expected an integer >= 0, None or a numpy...
+    """
+    if seed is None or (accept and isinstance(seed, accept)):
+        return seed
+    if not isinstance(seed, bool | np.bool_) and isinstance(seed, int | np.integer) and seed >= 0:
+        return int(seed)
+    kinds = " / ".join(t.__name__ for t in accept)
+    also = f" or a numpy.random.{kinds}" if accept else ""
+    raise ParameterError(f"{name} = {seed!r}; expected an integer >= 0, None{also}")
 
 
 def check_count(value, name: str, low: int = 0) -> int:

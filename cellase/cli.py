@@ -25,12 +25,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
 
-from .errors import CellaseError
+from .errors import CellaseError, Interrupted
 
 __all__ = ["main"]
 
@@ -66,10 +67,17 @@ def _cmd_relax(args: argparse.Namespace) -> int:
 
     from . import io
     from .build import endothelial_cell, monolayer
+    from .checks import check_area_strains, check_tolerance
     from .materials import load_params
     from .relaxation import DEFAULT_ENGINE, relax
     from .topology import format_summary, summary
 
+    # every argument checked, and the output folder made, before any work
+    check_tolerance(args.fmax, "--fmax")
+    check_area_strains(args.area_strain, "--area-strain")
+    out_dir = Path(args.out) if args.out else None
+    if out_dir:
+        out_dir.mkdir(parents=True, exist_ok=True)
     is_layer = args.input is not None and "monolayer" in _read_input(args.input)
     params = load_params(
         args.input, overrides=_parse_set(args.set), base="monolayer" if is_layer else "huvec"
@@ -84,9 +92,7 @@ def _cmd_relax(args: argparse.Namespace) -> int:
     info = summary(cell)
     print(f"cellase relax: {params.source} (seed {args.seed})")
     print(format_summary(info))
-    out_dir = Path(args.out) if args.out else None
     if out_dir:
-        out_dir.mkdir(parents=True, exist_ok=True)
         io.write(out_dir / "cell.h5", cell)
     rows = []
     for eps in args.area_strain:
@@ -180,17 +186,17 @@ def _cmd_info(args: argparse.Namespace) -> int:
     except LammpsError as exc:
         print(f"LAMMPS: not usable: {exc}")
         return 1
+    if not info.get("available"):  # lammps_info reports a LAMMPS that does not load
+        print(f"LAMMPS: not usable: {info.get('error')}")
+        return 1
     print(
         f"LAMMPS {info['version_string']} ({info['version']}); MPI library {info['mpi_library']}"
     )
     print("  packages: " + " ".join(info["packages"]))
-    plugin = info["plugin"]
-    line = f"  bond style bilinear/cellase plugin: {plugin.get('state')}"
-    if plugin.get("path"):
-        line += f" ({plugin['path']})"
-    if plugin.get("reason"):
-        line += f" - {plugin['reason']}"
-    print(line)
+    # what is usable: cached and verified / rebuilt / built in a temporary directory
+    # because ... / not available ... table fallback (lammps_runtime.plugin_status)
+    print(f"  bond style bilinear/cellase plugin: {info['plugin']['summary']}")
+    print(f"  plugin cache: {info['cache_dir']}")
     return 0
 
 
@@ -315,9 +321,30 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CellaseError, FileNotFoundError) as exc:
-        print(f"cellase: error: {exc}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt as exc:  # Ctrl-C: one line (what was saved), exit code 130
+        print(str(exc) if isinstance(exc, Interrupted) else "interrupted", file=sys.stderr)
+        return 130
+    except CellaseError as exc:
+        msg = str(exc)
+    except OSError as exc:  # the file system: a path missing, unreadable, unwritable, ...
+        # (programming errors — TypeError, AttributeError, ... — keep their traceback)
+        path = exc.filename
+        if path is None or not exc.strerror:
+            msg = str(exc)  # e.g. h5py's own message
+        else:
+            path = os.fsdecode(path) if isinstance(path, str | bytes) else str(path)
+            msg = f"{path}: {exc.strerror}"
+            if exc.filename2 is not None:  # os.replace, os.rename
+                msg = f"{path} -> {os.fsdecode(exc.filename2)}: {exc.strerror}"
+            if isinstance(exc, FileExistsError) and Path(path).is_file():
+                msg = f"{path} is a file, where a directory is needed"
+            elif isinstance(exc, NotADirectoryError):
+                msg += " (a part of the path is a file, where a directory is needed)"
+            elif isinstance(exc, IsADirectoryError):
+                msg += " (a file is needed here)"
+    one_line = " ".join(line.strip() for line in msg.splitlines() if line.strip())
+    print(f"cellase: error: {one_line}", file=sys.stderr)
+    return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -58,6 +58,7 @@ from ase.constraints import FixAtoms
 from numpy.typing import ArrayLike, NDArray
 
 from .calculators import NetworkCalculator
+from .checks import check_tolerance
 from .errors import ConvergenceError, ParameterError, TopologyError
 from .linalg import factorize
 from .optimize import CHOLMOD_MODE, Newton
@@ -444,7 +445,8 @@ def couple(
         Exact monolithic minimisation (default) or the reference's staggered
         Levenberg–Marquardt scheme (module docstring).
     tol : float
-        Target R_cell [nN] (also the network's own residual; default 1e-6).
+        Target R_cell [nN] (also the network's own residual; default 1e-6);
+        finite and > 0.
     max_iter : int, optional
         Iteration cap: Newton steps (monolithic, linear substrate; default
         1000), outer re-linearisations (nonlinear substrate; default 20) or
@@ -482,8 +484,7 @@ def couple(
     """
     if method not in METHODS:
         raise ParameterError(f"method = {method!r}; expected one of {', '.join(METHODS)}")
-    if not (isinstance(tol, int | float) and tol > 0 and math.isfinite(tol)):
-        raise ParameterError(f"tol = {tol!r} must be a positive force [nN]")
+    tol = check_tolerance(tol, "tol")
     if jacobian not in ("tangent", "fd"):
         raise ParameterError(f"jacobian = {jacobian!r}; expected 'tangent' or 'fd'")
     if not (damping >= 0 and math.isfinite(damping)):

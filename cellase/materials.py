@@ -14,7 +14,20 @@ Overrides can be given in three equivalent ways::
 
 Leaf names that occur in several sections (``K_t``, ``K_c``, ``a`` of each
 fibre class) must be given with their section, e.g.
-``{"fibres.cortex.K_t": 37.8}``.
+``{"fibres.cortex.K_t": 37.8}``. Values may be Python or NumPy numbers
+(``np.float32(0.9)`` is stored as the Python ``0.9``).
+
+Parameters a model does not read
+--------------------------------
+The schema is one for single cells and monolayers, so a value can be valid
+and still have no effect: a junction law or a ``[monolayer]`` section on a
+single cell, the ``[membrane]`` polygon keys on a monolayer (whose polygons
+come from its tessellation). The network builders know which model they
+build, so they are the ones that warn (:class:`UnusedParameterWarning`,
+naming every such key; :func:`warn_unused`): the warning comes when the
+network is built, not when the parameters are loaded, since a loaded set may
+serve either model. A key counts as set when it differs from (or is absent
+in) the shipped HUVEC defaults; the shipped inputs raise no warning.
 
 Examples
 --------
@@ -30,13 +43,16 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import tomllib
+import warnings
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from importlib import resources
 from os import PathLike
 from typing import Any
 
+from .checks import as_python_number
 from .errors import ParameterError, UnknownParameterError
 from .law import CONVENTIONS
 
@@ -45,12 +61,16 @@ __all__ = [
     "NODE_KINDS",
     "SCHEMA",
     "SHIPPED_INPUTS",
+    "UNUSED_BY_MODEL",
     "FibreLaw",
     "Parameters",
+    "UnusedParameterWarning",
     "default_input_path",
     "fibre_code",
     "load_params",
     "node_kind_code",
+    "unused_parameters",
+    "warn_unused",
 ]
 
 #: Fibre (bond) classes; a bond stores the index of its class in this tuple.
@@ -174,7 +194,7 @@ SHIPPED_INPUTS: dict[str, str | None] = {"huvec": None, "monolayer": "huvec"}
 
 
 def _is_number(v: Any) -> bool:
-    return isinstance(v, int | float) and not isinstance(v, bool)
+    return as_python_number(v) is not None
 
 
 def _describe_range(s: _Spec) -> str:
@@ -183,19 +203,20 @@ def _describe_range(s: _Spec) -> str:
 
 
 def _check_number(key: str, v: Any, s: _Spec, integer: bool) -> float | int:
+    x = as_python_number(v)  # NumPy scalars become the Python number
     if integer:
-        if isinstance(v, float) and v.is_integer():
-            v = int(v)
-        if not isinstance(v, int) or isinstance(v, bool):
+        if isinstance(x, float) and x.is_integer():
+            x = int(x)
+        if not isinstance(x, int):
             raise ParameterError(f"{key} = {v!r} must be an integer in {_describe_range(s)}")
-    elif not _is_number(v):
+    elif x is None:
         raise ParameterError(f"{key} = {v!r} must be a number in {_describe_range(s)}")
-    if isinstance(v, float) and math.isnan(v):
+    if isinstance(x, float) and math.isnan(x):
         raise ParameterError(f"{key} is NaN; it must be a number in {_describe_range(s)}")
-    too_low = v <= s.lo if s.lo_open else v < s.lo
-    if too_low or v > s.hi:
+    too_low = x <= s.lo if s.lo_open else x < s.lo
+    if too_low or x > s.hi:
         raise ParameterError(f"{key} = {v!r} is out of range; valid: {_describe_range(s)}")
-    return int(v) if integer else float(v)
+    return int(x) if integer else float(x)
 
 
 def _check_value(key: str, v: Any) -> Any:
@@ -231,7 +252,7 @@ def _check_value(key: str, v: Any) -> Any:
         if not ok:
             want = "[x, y]" if s.kind == "point" else "a list of >= 3 vertices [[x, y], ...]"
             raise ParameterError(f'{key} = {v!r} must be "random" or {want} of finite numbers')
-        out = [[float(x) for x in p] for p in pts]
+        out = [[float(as_python_number(x)) for x in p] for p in pts]
         return out[0] if s.kind == "point" else out
     raise AssertionError(s.kind)  # pragma: no cover
 
@@ -319,6 +340,7 @@ class Parameters(Mapping[str, Any]):
 
     def replace(self, overrides: Mapping[str, Any] | None) -> Parameters:
         """A new parameter set with *overrides* applied (validated)."""
+        _check_overrides(overrides)
         flat = dict(self._flat)
         for key, v in _flatten(overrides or {}).items():
             path = _resolve_key(key, SCHEMA)
@@ -336,7 +358,20 @@ def default_input_path(name: str = "huvec") -> str:
     return str(ref)
 
 
+def _check_overrides(overrides: Any) -> None:
+    if overrides is not None and not isinstance(overrides, Mapping):
+        raise ParameterError(
+            f"overrides = {overrides!r} ({type(overrides).__name__}); expected a mapping "
+            "of parameter overrides ({key: value, ...}) or None"
+        )
+
+
 def _read_toml(path: str | PathLike) -> dict[str, Any]:
+    if os.path.isdir(path):
+        raise ParameterError(
+            f"{os.fspath(path)} is a directory; expected a TOML input file "
+            "(e.g. inputs/huvec.toml)"
+        )
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)
@@ -389,14 +424,30 @@ def load_params(
     UnknownParameterError
         A key that is not in :data:`SCHEMA` (or an ambiguous leaf name).
     ParameterError
-        A value of the wrong type, NaN, or out of range.
+        A value of the wrong type, NaN, or out of range; *params* of another
+        kind than the four above (an int, bool, float, bytes, list, ...: an
+        int would otherwise be opened as a file descriptor) or a directory;
+        *overrides* that is not a mapping.
+    FileNotFoundError
+        *params* names a file that does not exist.
 
     Examples
     --------
     >>> from cellase.materials import load_params
     >>> load_params(base="monolayer")["monolayer.n_cells"]
     203
+    >>> load_params(1)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    cellase.errors.ParameterError: params = 1 (int) is not a parameter source; expected ...
     """
+    if params is not None and not isinstance(params, Parameters | Mapping | str | PathLike):
+        raise ParameterError(
+            f"params = {params!r} ({type(params).__name__}) is not a parameter source; "
+            "expected a mapping of overrides, a path to a TOML input file (str or "
+            "os.PathLike), a Parameters set (from load_params) or None"
+        )
+    _check_overrides(overrides)
     defaults = _shipped(base)
     if isinstance(params, Parameters):
         # complete a set made for another base (e.g. huvec keys given to a monolayer)
@@ -411,3 +462,69 @@ def load_params(
     else:
         out = Parameters(defaults._flat, str(params)).replace(_read_toml(params))
     return out.replace(overrides)
+
+
+# --------------------------------------------------------------------------
+# parameters a model does not read
+# --------------------------------------------------------------------------
+
+
+class UnusedParameterWarning(UserWarning):
+    """A parameter is set that the network being built does not read (no effect)."""
+
+
+#: Keys (dotted prefixes) that each network model does not read, and why.
+UNUSED_BY_MODEL: dict[str, tuple[tuple[str, ...], str]] = {
+    "cell": (
+        ("fibres.junction.", "monolayer."),
+        "a single cell has no junctions and no tessellation (cellase.build.monolayer "
+        "builds monolayers)",
+    ),
+    "monolayer": (
+        ("membrane.",),
+        "a monolayer's cell polygons come from its tessellation ([monolayer]), not from "
+        "[membrane]",
+    ),
+}
+
+
+def unused_parameters(params: Parameters, model: str) -> list[str]:
+    """Keys of *params* that are set but that *model* ("cell" or "monolayer") does not read.
+
+    A key is set when it is absent from the shipped HUVEC defaults or differs
+    from them (see the module docstring).
+
+    Examples
+    --------
+    >>> unused_parameters(load_params({"fibres.cortex.K_t": 40.0}), "cell")
+    []
+    >>> unused_parameters(load_params({"membrane.n_vertices": 5}), "monolayer")
+    ['membrane.n_vertices']
+    """
+    if model not in UNUSED_BY_MODEL:
+        raise ParameterError(f"model = {model!r}; expected one of {sorted(UNUSED_BY_MODEL)}")
+    prefixes = UNUSED_BY_MODEL[model][0]
+    defaults = _shipped("huvec")._flat
+    return sorted(
+        k
+        for k, v in params._flat.items()
+        if k.startswith(prefixes) and (k not in defaults or v != defaults[k])
+    )
+
+
+def warn_unused(params: Parameters, model: str, stacklevel: int = 2) -> list[str]:
+    """Warn (:class:`UnusedParameterWarning`) about :func:`unused_parameters`; return them.
+
+    *stacklevel* as for :func:`warnings.warn`, counted from the caller of
+    this function.
+    """
+    keys = unused_parameters(params, model)
+    if keys:
+        verb = "is" if len(keys) == 1 else "are"
+        warnings.warn(
+            f"{', '.join(keys)} {verb} set in {params.source} but not used: "
+            f"{UNUSED_BY_MODEL[model][1]}; the value has no effect",
+            UnusedParameterWarning,
+            stacklevel=stacklevel + 1,
+        )
+    return keys

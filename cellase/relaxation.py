@@ -14,7 +14,7 @@ from ase.constraints import FixAtoms
 from numpy.typing import NDArray
 
 from .calculators import NetworkCalculator
-from .checks import check_area_strain
+from .checks import check_area_strain, check_tolerance
 from .errors import ConvergenceError, ParameterError, TopologyError
 from .optimize import Newton
 from .topology import get_topology
@@ -218,7 +218,8 @@ def relax(
         monolayers beyond one machine; the result is evaluated with the NumPy
         calculator.
     fmax : float
-        Tolerance on the 2-norm of the forces on all free nodes [nN]
+        Tolerance on the 2-norm of the forces on all free nodes [nN], finite
+        and > 0 (a NumPy float is taken as the Python number)
         (stricter than ASE's largest-atom-force criterion; LAMMPS' ``ftol``).
         The default 1e-3 nN is the reference's 1 pN.
     steps : int, optional
@@ -261,8 +262,7 @@ def relax(
     """
     if engine not in ENGINES:
         raise ParameterError(f"engine {engine!r} is not known; valid: {', '.join(ENGINES)}")
-    if not (isinstance(fmax, int | float) and fmax > 0):
-        raise ParameterError(f"fmax = {fmax!r} must be a positive force [nN]")
+    fmax = check_tolerance(fmax, "fmax")  # finite (inf would "converge" at any residual)
     engine = DEFAULT_ENGINE if engine == "auto" else engine
     work = prepare(atoms, area_strain, fixed_edge=fixed_edge)
     if engine in ("lammps", "lammps-fire"):

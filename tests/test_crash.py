@@ -165,7 +165,9 @@ def test_ctrl_c_is_clean(tmp_path):
     assert 1 <= saved < 6
     line = f"interrupted: {saved} of 6 cases saved in {out}; rerun the same command to resume"
     assert err.strip().splitlines() == [line]
-    print(f"Ctrl-C to exit: {seconds:.1f} s")  # shown with -s; the benchmark is the README
+    print(f"Ctrl-C to exit: {seconds:.1f} s")  # shown with -s
+    rerun = subprocess.run(cmd, env=env, capture_output=True, timeout=600)
+    assert rerun.returncode == 0 and _complete(out) == 6
 
 
 def _complete(path) -> int:

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +19,7 @@ import pytest
 
 from cellase import law
 from cellase.calculators import lammps_runtime as rt
+from cellase.calculators import libcache
 from cellase.errors import CellaseError
 
 rt.load_lammps()  # LAMMPS is a dependency: a broken installation must fail, not skip
@@ -28,13 +33,16 @@ def _clean_env() -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def plugin_ok():
+def plugin_ok(tmp_path_factory):
     if not HAVE_CXX:
         pytest.skip("no C++ compiler: the plugin cannot be built (the table fallback is tested)")
-    lmp = rt.new_lammps()
-    ok = rt.load_plugin(lmp)
-    lmp.close()
-    assert ok, rt.plugin_status()
+    with pytest.MonkeyPatch.context() as mp:  # never the user's real cache
+        mp.setenv("CELLASE_CACHE", str(tmp_path_factory.mktemp("plugin-cache")))
+        mp.delenv("CELLASE_NO_PLUGIN", raising=False)
+        lmp = rt.new_lammps()
+        ok = rt.load_plugin(lmp)
+        lmp.close()
+        assert ok, rt.plugin_status()
     return True
 
 
@@ -200,6 +208,10 @@ def test_plugin_builds_then_is_reused(tmp_path, monkeypatch):
     assert st["state"] == "built" and st["build_seconds"] > 0
     assert str(rt._facts()["version"]) in path.name
     assert not [p for p in path.parent.iterdir() if p.name.endswith(".tmp")]
+    # the library's own digest is stored beside it, in sha256sum format
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert (path.parent / (path.name + ".sha256")).read_text() == f"{digest}  {path.name}\n"
+    assert st["verified"] and st["library_sha256"] == digest
     t0 = time.perf_counter()
     assert rt.plugin_library() == path
     assert time.perf_counter() - t0 < 0.1
@@ -240,7 +252,8 @@ def test_concurrent_builds(tmp_path):
     assert all(p.returncode == 0 for p in procs)
     assert all(r["ok"] for r in results)
     assert len({r["path"] for r in results}) == 1
-    assert [p.name for p in (tmp_path / "lammps").iterdir()] == [Path(results[0]["path"]).name]
+    name = Path(results[0]["path"]).name
+    assert sorted(p.name for p in (tmp_path / "lammps").iterdir()) == [name, name + ".sha256"]
 
 
 def test_no_plugin_env(monkeypatch):
@@ -266,6 +279,387 @@ def test_missing_or_broken_compiler(tmp_path, monkeypatch):
         st = rt.plugin_status()
         assert st["state"] == "failed" and "compiler exited" in st["reason"]
         assert not list((tmp_path / "lammps").glob("*"))
+
+
+# --------------------------------------------------------------------------- a damaged cache
+
+
+def _forget(monkeypatch, cache):
+    """Point the plugin cache at *cache* and forget what this process remembered."""
+    monkeypatch.setenv("CELLASE_CACHE", str(cache))
+    monkeypatch.delenv("CELLASE_NO_PLUGIN", raising=False)
+    monkeypatch.setattr(rt, "_plugin", {})
+    monkeypatch.setattr(rt, "_last_key", [])
+    monkeypatch.setattr(libcache, "_warned", set())
+
+
+def _sub_env(cache, **extra) -> dict[str, str]:
+    """Environment of a child process that runs this checkout of cellase on *cache*."""
+    root = str(Path(rt.__file__).resolve().parents[2])
+    cxx = {"CXX": os.environ["CXX"]} if os.environ.get("CXX") else {}
+    return {**_clean_env(), **cxx, "PYTHONPATH": root, "CELLASE_CACHE": str(cache), **extra}
+
+
+@pytest.fixture(scope="module")
+def good_library(tmp_path_factory):
+    """(file name, bytes) of a correctly built plugin, built once into a throwaway cache."""
+    if not HAVE_CXX:
+        pytest.skip("no C++ compiler to build the plugin")
+    with pytest.MonkeyPatch.context() as mp:
+        _forget(mp, tmp_path_factory.mktemp("good-cache"))
+        path = rt.plugin_library()
+        assert path is not None, rt.plugin_status()
+        return path.name, path.read_bytes()
+
+
+def _damage(library: Path, good: bytes, how: str) -> None:
+    """Put a damaged plugin (and digest) at the cache path *library*."""
+    library.parent.mkdir(parents=True, exist_ok=True)
+    digest = library.with_name(library.name + ".sha256")
+    good_digest = f"{hashlib.sha256(good).hexdigest()}  {library.name}\n"
+    rng = np.random.default_rng(7)
+    data, text = good, good_digest
+    if how == "truncated":  # cut after its digest was written (an interrupted copy, a full disk)
+        data = good[: len(good) // 2]
+    elif how == "truncated-own-digest":  # the digest even matches: the headers catch it
+        data = good[: len(good) // 2]
+        text = f"{hashlib.sha256(data).hexdigest()}  {library.name}\n"
+    elif how == "random":
+        data = rng.bytes(len(good))
+    elif how == "random-own-digest":
+        data = rng.bytes(len(good))
+        text = f"{hashlib.sha256(data).hexdigest()}  {library.name}\n"
+    elif how == "elf-header-random-body":
+        data = good[:64] + rng.bytes(len(good) - 64)
+    elif how == "empty":
+        data = b""
+    elif how == "wrong-digest":
+        text = f"{'0' * 64}  {library.name}\n"
+    elif how == "garbled-digest":
+        text = "not a digest\n"
+    elif how != "missing-digest":
+        raise ValueError(how)
+    library.write_bytes(data)
+    if how == "missing-digest":
+        digest.unlink(missing_ok=True)
+    else:
+        digest.write_text(text)
+
+
+DAMAGE = [
+    "truncated",
+    "truncated-own-digest",
+    "random",
+    "random-own-digest",
+    "elf-header-random-body",
+    "empty",
+    "wrong-digest",
+    "garbled-digest",
+    "missing-digest",
+]
+
+
+@needs_plugin
+@pytest.mark.parametrize("how", DAMAGE)
+def test_damaged_cached_plugin_is_rebuilt(good_library, tmp_path, monkeypatch, how):
+    _forget(monkeypatch, tmp_path)
+    name, good = good_library
+    library = tmp_path / "lammps" / name
+    _damage(library, good, how)
+    assert rt.plugin_library(build=False) is None  # `cellase info --no-build`: not used
+    st = rt.plugin_status()
+    assert st["state"] == "invalid" and "failed verification" in st["reason"], st
+    path = rt.plugin_library()
+    st = rt.plugin_status()
+    assert path == library, st
+    assert st["state"] == "rebuilt" and st["verified"], st
+    assert "failed verification" in st["rejected"] and "rebuilt" in st["summary"]
+    assert library.read_bytes() == good  # the compiler is deterministic
+    assert libcache.verify(library) == (None, hashlib.sha256(good).hexdigest())
+    assert not [p for p in library.parent.iterdir() if p.name.endswith(".tmp")]
+    _forget(monkeypatch, tmp_path)  # a new process finds the healed cache
+    assert rt.plugin_library() == library and rt.plugin_status()["state"] == "cached"
+
+
+def test_verify_reasons(tmp_path):
+    lib = tmp_path / "x.so"
+    assert libcache.verify(lib) == ("missing", None)
+    lib.write_bytes(b"")
+    assert "digest file x.so.sha256 is missing" in libcache.verify(lib)[0]
+    (tmp_path / "x.so.sha256").write_text("0" * 64)
+    assert libcache.verify(lib)[0] == "it is empty"
+    lib.write_bytes(b"\x7fELF" + bytes(60))
+    assert "ELF header" in libcache.verify(lib)[0]
+    lib.write_bytes(b"hello")
+    assert "not a shared library" in libcache.verify(lib)[0]
+    assert "not a regular file" in libcache.verify(tmp_path)[0]
+
+
+@needs_plugin
+@pytest.mark.parametrize("how", ["truncated", "random", "missing-digest"])
+def test_damaged_plugin_never_reaches_lammps(good_library, tmp_path, how):
+    """dlopen of a truncated plugin is SIGBUS (exit 135): a child proves it never happens."""
+    name, good = good_library
+    _damage(tmp_path / "lammps" / name, good, how)
+    code = (
+        "import json, cellase.calculators.lammps_runtime as r\n"
+        "ok = r.load_plugin(r.new_lammps())\n"
+        "print(json.dumps({'ok': ok, 'state': r.plugin_status()['state']}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=_sub_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == {"ok": True, "state": "rebuilt"}
+
+
+@needs_plugin
+def test_plugin_damaged_after_lookup_is_checked_again_before_loading(tmp_path):
+    code = (
+        "import json, cellase.calculators.lammps_runtime as r\n"
+        "p = r.plugin_library(); data = p.read_bytes()\n"
+        "p.write_bytes(data[: len(data) // 2])\n"  # damaged between lookup and load
+        "ok = r.load_plugin(r.new_lammps())\n"
+        "print(json.dumps({'ok': ok, 'state': r.plugin_status()['state'],\n"
+        "                  'same': p.read_bytes() == data}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=_sub_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res == {"ok": True, "state": "rebuilt", "same": True}
+
+
+@needs_plugin
+def test_remembered_plugin_is_checked_again(good_library, tmp_path, monkeypatch):
+    """A path remembered by this process is verified on every call (minimize_mpi's ranks
+    dlopen what plugin_library returns)."""
+    _forget(monkeypatch, tmp_path)
+    path = rt.plugin_library()
+    assert rt.plugin_status()["state"] == "built"
+    _damage(path, good_library[1], "truncated")
+    assert rt.plugin_library() == path
+    assert rt.plugin_status()["state"] == "rebuilt"
+    assert path.read_bytes() == good_library[1]
+
+
+def _fake_compiler(tmp_path: Path, output: bytes) -> Path:
+    """A "C++ compiler" that writes *output* to its -o file (a broken toolchain)."""
+    blob = tmp_path / "output.bin"
+    blob.write_bytes(output)
+    script = tmp_path / "fake-c++"
+    script.write_text(
+        "#!/bin/sh\nout=\nwhile [ $# -gt 0 ]; do\n"
+        '  if [ "$1" = "-o" ]; then out="$2"; fi; shift\ndone\n'
+        f'[ -n "$out" ] && cat "{blob}" > "$out"\nexit 0\n'
+    )
+    script.chmod(0o755)
+    return script
+
+
+@needs_plugin
+def test_incomplete_build_output_is_never_used(good_library, tmp_path, monkeypatch):
+    _forget(monkeypatch, tmp_path / "cache")
+    fake = _fake_compiler(tmp_path, good_library[1][:10000])
+    assert rt.plugin_library(compiler=fake) is None
+    st = rt.plugin_status()
+    assert st["state"] == "failed" and "not a complete shared library" in st["reason"], st
+    assert "table" in st["summary"]
+    assert not [p for p in (tmp_path / "cache" / "lammps").iterdir()]
+    # and a process whose compiler does this falls back, alive (no SIGBUS)
+    code = (
+        "import json, cellase.calculators.lammps_runtime as r\n"
+        "ok = r.load_plugin(r.new_lammps())\n"
+        "print(json.dumps({'ok': ok, 'state': r.plugin_status()['state']}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=_sub_env(tmp_path / "cache2", CXX=str(fake)),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == {"ok": False, "state": "failed"}
+
+
+def _make_unwritable(how: str, cache: Path, monkeypatch) -> None:
+    """A cache LAMMPS' plugin cannot be written to (root ignores chmod, so no chmod)."""
+    if how == "file-as-cache":
+        cache.write_text("not a directory")
+    elif how == "file-as-lammps-dir":
+        cache.mkdir()
+        (cache / "lammps").write_text("not a directory")
+    elif how in ("read-only", "read-only-late"):
+        # a read-only file system: creating files (mkstemp) or renaming into it fails
+        (cache / "lammps").mkdir(parents=True)
+
+        def inside(p) -> bool:
+            p = Path(p).resolve()
+            return p == cache.resolve() or cache.resolve() in p.parents
+
+        if how == "read-only":
+            real = tempfile.mkstemp
+
+            def mkstemp(*a, **kw):
+                if inside(kw.get("dir") or (a[2] if len(a) > 2 else tempfile.gettempdir())):
+                    raise PermissionError(errno.EROFS, "Read-only file system", kw.get("dir"))
+                return real(*a, **kw)
+
+            monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+        else:  # the compile works, the rename onto the final name is refused
+            real = os.replace
+
+            def replace(src, dst, **kw):
+                if inside(dst):
+                    raise PermissionError(errno.EACCES, "Permission denied", str(dst))
+                return real(src, dst, **kw)
+
+            monkeypatch.setattr(os, "replace", replace)
+    else:
+        raise ValueError(how)
+
+
+UNWRITABLE = ["file-as-cache", "file-as-lammps-dir", "read-only", "read-only-late"]
+
+
+@needs_plugin
+@pytest.mark.parametrize("how", UNWRITABLE)
+def test_unwritable_cache_builds_in_a_temporary_directory(tmp_path, monkeypatch, how):
+    cache = tmp_path / "cache"
+    _forget(monkeypatch, cache)
+    _make_unwritable(how, cache, monkeypatch)
+    with pytest.warns(RuntimeWarning) as record:
+        path = rt.plugin_library()
+    st = rt.plugin_status()
+    assert path is not None, st
+    assert len(record) == 1
+    msg = str(record[0].message)
+    assert str(cache / "lammps") in msg and "temporary directory" in msg
+    why = {"read-only": "Read-only file system", "read-only-late": "Permission denied"}
+    assert why.get(how, "is a file, not a directory") in msg
+    assert st["state"] == "temporary" and st["verified"], st
+    assert cache not in path.parents and path.parent.name.startswith("cellase-lib-")
+    assert libcache.verify(path)[0] is None
+    assert "built in a temporary directory" in st["summary"] and str(cache) in st["summary"]
+    if how.startswith("read-only"):
+        assert not list((cache / "lammps").iterdir())  # nothing half-written left behind
+    # remembered: no second build, no second warning
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert rt.plugin_library() == path
+
+
+@needs_plugin
+def test_read_only_cache_with_a_damaged_plugin(good_library, tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    _forget(monkeypatch, cache)
+    _make_unwritable("read-only", cache, monkeypatch)
+    name, good = good_library
+    _damage(cache / "lammps" / name, good, "truncated")
+    with pytest.warns(RuntimeWarning, match="cannot be written"):
+        path = rt.plugin_library()
+    st = rt.plugin_status()
+    assert st["state"] == "temporary" and path.read_bytes() == good, st
+    assert "failed verification" in st["rejected"] and "failed verification" in st["summary"]
+
+
+@needs_plugin
+def test_read_only_cache_with_a_valid_plugin_is_just_used(good_library, tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    _forget(monkeypatch, cache)
+    _make_unwritable("read-only", cache, monkeypatch)
+    name, good = good_library
+    (cache / "lammps" / name).write_bytes(good)
+    digest = f"{hashlib.sha256(good).hexdigest()}  {name}\n"
+    (cache / "lammps" / f"{name}.sha256").write_text(digest)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert rt.plugin_library() == cache / "lammps" / name
+    assert rt.plugin_status()["state"] == "cached"
+
+
+def test_unwritable_cache_without_a_working_compiler(tmp_path, monkeypatch):
+    cache = tmp_path / "cache"
+    _forget(monkeypatch, cache)
+    _make_unwritable("file-as-cache", cache, monkeypatch)
+    false = shutil.which("false")
+    if false:  # the cache is tried, then the temporary directory; then the table
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert rt.plugin_library(compiler=false) is None
+        st = rt.plugin_status()
+        assert st["state"] == "failed" and "compiler exited" in st["reason"], st
+        assert "is a file, not a directory" in st["cache_problem"]
+    assert rt.plugin_library(compiler=tmp_path / "no-such-c++") is None
+    st = rt.plugin_status()
+    assert st["state"] == "failed" and "not found" in st["reason"]
+    assert "fall back to bond_style table" in st["summary"]
+
+
+def _info(capsys, *args) -> str:
+    from cellase import cli
+
+    code = cli.main(["info", *args])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    return next(line for line in out.splitlines() if "bilinear/cellase plugin:" in line)
+
+
+@needs_plugin
+@pytest.mark.parametrize(
+    "broken, expect",
+    [
+        ("truncated", "rebuilt ("),
+        ("random", "rebuilt ("),
+        ("missing-digest", "rebuilt ("),
+        ("wrong-digest", "rebuilt ("),
+        ("file-as-cache", "built in a temporary directory"),
+        ("file-as-lammps-dir", "built in a temporary directory"),
+        ("read-only", "built in a temporary directory"),
+        ("no-compiler", "bond_style table"),
+    ],
+)
+def test_cellase_info_on_a_broken_cache(
+    good_library, tmp_path, monkeypatch, capsys, broken, expect
+):
+    cache = tmp_path / "cache"
+    _forget(monkeypatch, cache)
+    name, good = good_library
+    if broken in DAMAGE:
+        _damage(cache / "lammps" / name, good, broken)
+        line = _info(capsys, "--no-build")
+        assert "invalid - the cached library" in line and "failed verification" in line
+    elif broken == "no-compiler":
+        _make_unwritable("file-as-cache", cache, monkeypatch)
+        monkeypatch.setenv("CXX", str(tmp_path / "no-such-c++"))
+    else:
+        _make_unwritable(broken, cache, monkeypatch)
+        line = _info(capsys, "--no-build")
+        if broken != "read-only":  # (a monkeypatched read-only cache looks fine unwritten)
+            assert "not-built" in line and "a temporary dir is used" in line
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the one warning (tested above)
+        line = _info(capsys)
+    assert expect in line, line
+    if expect.startswith("rebuilt"):
+        assert "failed verification" in line and str(cache) in line
+    if expect.startswith("built in"):
+        assert str(cache) in line and "cannot be written" in line
+    if broken == "no-compiler":
+        assert "not available (failed:" in line and "not found" in line
+    _forget(monkeypatch, cache)
+    if broken in DAMAGE:  # healed: the next look finds it cached and verified
+        assert "cached and verified" in _info(capsys, "--no-build")
 
 
 # --------------------------------------------------------------------------- physics

@@ -78,8 +78,16 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from ..checks import check_seed
 from ..errors import GeometryError
-from ..materials import FIBRE_CLASSES, Parameters, fibre_code, load_params, node_kind_code
+from ..materials import (
+    FIBRE_CLASSES,
+    Parameters,
+    fibre_code,
+    load_params,
+    node_kind_code,
+    warn_unused,
+)
 from ..topology import set_bonds
 from .cortex import build_cortex
 from .fibres import choose_focal_adhesions, choose_stress_fibres
@@ -192,8 +200,8 @@ def cell_network(
         translation).
     params : Parameters, mapping, path or None
         Anything :func:`cellase.materials.load_params` accepts.
-    rng : numpy.random.Generator, int or None
-        Source of every random number.
+    rng : numpy.random.Generator, SeedSequence, int >= 0 or None
+        Source of every random number (``numpy.random.default_rng(rng)``).
     nucleus : Ellipse, optional
         A nucleus already placed (e.g. by :func:`place_nucleus`); default:
         draw one.
@@ -222,7 +230,7 @@ def cell_network(
     215
     """
     params = load_params(params)
-    rng = np.random.default_rng(rng)
+    rng = np.random.default_rng(check_seed(rng, "rng"))
     poly = validate_convex_polygon(polygon)
     if nucleus is None:
         nucleus = place_nucleus(poly, params, rng, frame_origin)
@@ -394,9 +402,10 @@ def endothelial_cell(
         Anything :func:`cellase.materials.load_params` accepts (default: the
         shipped HUVEC input). See the module docstring for how each key is
         used.
-    seed : int, numpy.random.Generator or None
+    seed : int >= 0, numpy.random.Generator, SeedSequence or None
         Every random number comes from ``numpy.random.default_rng(seed)``: the
-        same seed gives a bit-identical network.
+        same seed gives a bit-identical network (a NumPy integer is the same
+        seed as the Python one).
 
     Returns
     -------
@@ -414,7 +423,14 @@ def endothelial_cell(
         Invalid explicit polygon, nucleus outside the cell, more FAs than
         cortex nodes, not enough eligible FA pairs.
     ParameterError, UnknownParameterError
-        Invalid parameter values or keys (from :func:`cellase.materials.load_params`).
+        Invalid parameter values or keys (from :func:`cellase.materials.load_params`),
+        or a seed that is not one of the above (a negative or non-integer number).
+
+    Warns
+    -----
+    UnusedParameterWarning
+        A parameter is set that a single cell does not read (a junction law,
+        a ``[monolayer]`` key: :func:`cellase.materials.warn_unused`).
 
     Examples
     --------
@@ -426,7 +442,8 @@ def endothelial_cell(
     True
     """
     params = load_params(params)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(check_seed(seed))
+    warn_unused(params, "cell")
     spec = params["membrane.polygon"]
     if spec == "random":
         for _ in range(MAX_POLYGON_ATTEMPTS):

@@ -55,8 +55,9 @@ from ase import Atoms
 from numpy.typing import NDArray
 from scipy.spatial import Voronoi, cKDTree
 
+from ..checks import check_seed
 from ..errors import GeometryError, ParameterError
-from ..materials import fibre_code, load_params
+from ..materials import fibre_code, load_params, warn_unused
 from .cell import CellNetwork, ParamsLike, cell_network, place_nucleus, set_class_bonds
 from .geometry import polygon_area, polygon_centroid, validate_convex_polygon
 
@@ -153,7 +154,7 @@ def tessellate(
         Number of cells (seeds), ≥ 1.
     side : float
         Domain side [µm].
-    rng : numpy.random.Generator
+    rng : numpy.random.Generator (or a seed: int >= 0, SeedSequence)
         Draws the seeds (``2 n_cells`` numbers).
     lloyd_iterations : int
         Lloyd steps (seed → centroid of its clipped cell) before the final
@@ -171,6 +172,7 @@ def tessellate(
     >>> len(t.polygons), round(float(t.areas.sum()), 6)
     (20, 90000.0)
     """
+    rng = np.random.default_rng(check_seed(rng, "rng"))
     seeds = (rng.random((n_cells, 2)) - 0.5) * side
     if n_cells == 1:
         h = side / 2.0
@@ -362,9 +364,9 @@ def monolayer(
         from ``inputs/monolayer.toml`` (which adds the junction law and the
         ``monolayer`` section to the single-cell defaults). Explicit
         arguments override it.
-    seed : int, numpy.random.SeedSequence or None
+    seed : int >= 0, numpy.random.SeedSequence or None
         Root of every random number; the same seed gives a bit-identical
-        monolayer.
+        monolayer (a NumPy integer is the same seed as the Python one).
     lloyd_iterations : int, optional
         Lloyd steps on the seeds (default ``monolayer.lloyd_iterations`` = 5).
     workers : int, optional
@@ -389,11 +391,17 @@ def monolayer(
     ------
     ParameterError
         ``n_cells < 1``, negative ``delta``, non-positive ``area`` or other
-        invalid parameters.
+        invalid parameters; a seed that is not one of the above.
     GeometryError
         δ larger than a cell, a domain too small for the cell size, or a
         cell whose polygon cannot hold its network (the message names the
         cell).
+
+    Warns
+    -----
+    UnusedParameterWarning
+        A ``[membrane]`` key is set (it has no effect: the polygons come from
+        the tessellation; :func:`cellase.materials.warn_unused`).
 
     Examples
     --------
@@ -416,7 +424,9 @@ def monolayer(
         }.items()
         if v is not None
     }
+    seed = check_seed(seed, accept=(np.random.SeedSequence,))
     params = load_params(params, explicit, base="monolayer")
+    warn_unused(params, "monolayer")
     n_cells = params["monolayer.n_cells"]
     area = params["monolayer.area"]
     delta = params["monolayer.delta"]

@@ -17,6 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from ..checks import as_python_number, check_seed
 from ..errors import ParameterError
 
 __all__ = ["poisson_disc"]
@@ -53,8 +54,9 @@ def poisson_disc(
         ``(xmin, ymin, xmax, ymax)`` of the rectangle [µm].
     radius : float
         Minimum distance between samples [µm], > 0.
-    rng : numpy.random.Generator
-        Source of every random number (same state, same points).
+    rng : numpy.random.Generator (or a seed: int >= 0, SeedSequence)
+        Source of every random number (same state, same points); a seed is
+        turned into a generator by ``numpy.random.default_rng``.
     k : int, optional
         Candidates drawn in the annulus ``[radius, 2 radius]`` around an active
         sample before it is retired (Bridson's *k*, default 30).
@@ -67,7 +69,8 @@ def poisson_disc(
     Raises
     ------
     ParameterError
-        Non-positive radius, empty rectangle, or *k* < 1.
+        Non-positive or non-numeric radius, empty rectangle, *k* not an
+        integer >= 1, or *rng* neither a generator nor a seed.
 
     Examples
     --------
@@ -79,12 +82,16 @@ def poisson_disc(
     True
     """
     xmin, ymin, xmax, ymax = (float(v) for v in bounds)
-    if not (math.isfinite(radius) and radius > 0):
+    r = as_python_number(radius)
+    if r is None or not (math.isfinite(r) and r > 0):
         raise ParameterError(f"poisson_disc radius = {radius!r} must be a finite number > 0")
+    radius = float(r)
     if not (xmax > xmin and ymax > ymin):
         raise ParameterError(f"poisson_disc bounds = {tuple(bounds)!r} are an empty rectangle")
-    if k < 1:
-        raise ParameterError(f"poisson_disc k = {k!r} must be >= 1")
+    if not isinstance(as_python_number(k), int) or k < 1:
+        raise ParameterError(f"poisson_disc k = {k!r} must be an integer >= 1")
+    k = int(k)
+    rng = np.random.default_rng(check_seed(rng, "rng"))
     width, height = xmax - xmin, ymax - ymin
     cell = radius / math.sqrt(2.0)
     inv_cell = 1.0 / cell

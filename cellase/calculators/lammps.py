@@ -80,6 +80,7 @@ from ase import Atoms
 from ase.calculators.calculator import all_changes
 
 from .. import law
+from ..checks import check_tolerance
 from ..errors import ParameterError
 from ..topology import TOPOLOGY_KEY, Bonds, fixed_dof_mask, get_bonds, get_topology
 from .lammps_runtime import PLUGIN_STYLE, LammpsError, load_lammps, load_plugin, new_lammps
@@ -531,8 +532,7 @@ class LammpsCalculator(BondNetworkCalculator):
         """
         if style not in _MIN_STYLES:
             raise ParameterError(f"style {style!r} is not known; valid: {', '.join(_MIN_STYLES)}")
-        if not fmax > 0:
-            raise ParameterError(f"fmax = {fmax!r} must be a positive force [nN]")
+        fmax = check_tolerance(fmax, "fmax")
         self.calculate(atoms, ["energy", "forces"])  # set up and sync positions
         fixed = fixed_dof_mask(atoms)
         if np.any(fixed.any(axis=1) != fixed.all(axis=1)):

@@ -38,6 +38,9 @@ Version and plugins
     the plugin stores its convention flag there. Compiling the plugin takes
     ~0.8 s (g++ 12, -O2), ``plugin load`` ~0.5 ms, a cache hit ~0.08 s (one
     throwaway instance + ``c++ --version``).
+    ``plugin load`` of a truncated library is not an error but SIGBUS (exit
+    135, no message): cached libraries are checked against their headers and a
+    stored SHA-256 before LAMMPS sees them (:mod:`cellase.calculators.libcache`).
 A bond-only 2D system
     No pair style is needed (no ``pair_style zero``): bond lists are built and
     ``run 0`` works. In serial with non-periodic x, y there are no ghost atoms
@@ -78,7 +81,6 @@ import shutil
 import site
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from importlib import metadata
@@ -86,6 +88,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CellaseError
+from . import libcache
 
 __all__ = [
     "DEFAULT_CMDARGS",
@@ -550,32 +553,26 @@ def _build_plan(cxx: list[str]) -> dict[str, Any]:
     }
 
 
-def _compile(cxx: list[str], plan: dict[str, Any]) -> tuple[bool, str, float]:
-    path: Path = plan["path"]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".bond_bilinear-", suffix=".tmp")
-    os.close(fd)
-    t0 = time.perf_counter()
-    try:
-        proc = subprocess.run(
-            [*cxx, *plan["flags"], str(PLUGIN_SOURCE), "-o", tmp],
-            capture_output=True,
-            text=True,
-            timeout=600,
-            check=False,
-        )
-        seconds = time.perf_counter() - t0
+def _compiler_step(cxx: list[str], plan: dict[str, Any]):
+    """``build(output) -> reason or None`` for :func:`libcache.obtain`: run the compiler."""
+
+    def build(output: str) -> str | None:
+        try:
+            proc = subprocess.run(
+                [*cxx, *plan["flags"], str(PLUGIN_SOURCE), "-o", output],
+                capture_output=True,
+                text=True,
+                timeout=600,
+                check=False,
+            )
+        except (OSError, subprocess.SubprocessError) as exc:
+            return f"running the compiler failed: {exc}"
         if proc.returncode != 0:
             tail = "\n".join((proc.stderr or proc.stdout).strip().splitlines()[-20:])
-            return False, f"compiler exited with status {proc.returncode}:\n{tail}", seconds
-        os.chmod(tmp, 0o755)
-        os.replace(tmp, path)  # atomic: concurrent builders each replace a complete file
-        return True, "", seconds
-    except (OSError, subprocess.SubprocessError) as exc:
-        return False, f"running the compiler failed: {exc}", time.perf_counter() - t0
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+            return f"compiler exited with status {proc.returncode}:\n{tail}"
+        return None
+
+    return build
 
 
 def plugin_library(
@@ -583,20 +580,42 @@ def plugin_library(
 ) -> Path | None:
     """Path of the compiled ``bond_style bilinear/cellase`` plugin, building it if needed.
 
-    With ``build=False`` an existing cached library is still found, but a
-    missing one is not compiled (status ``not-built``).
+    Parameters
+    ----------
+    compiler : str or path-like, optional
+        C++ compiler command; default ``$CXX``, else ``c++``/``g++``/``clang++``.
+    build : bool
+        Compile when no valid cached library exists. ``False`` still finds a
+        valid cached one but compiles nothing (state ``"not-built"``, or
+        ``"invalid"`` for a cached file that fails verification).
 
-    The source (:data:`PLUGIN_SOURCE`) is compiled once per user with the
-    system C++ compiler (*compiler*, else ``$CXX``, else ``c++``/``g++``/
-    ``clang++``) into :func:`cache_dir` ``/lammps/``, at a name keyed by the
-    LAMMPS version and the SHA-256 of source, compiler and flags; an existing
-    file is reused. Builds go to a temporary file that is then ``os.replace``-d,
-    so concurrent processes are safe. The outcome is remembered per compiler for
-    the life of the process.
+    Returns
+    -------
+    pathlib.Path or None
+        A verified library, or ``None`` — with the reason in :func:`plugin_status`
+        — when ``CELLASE_NO_PLUGIN=1`` is set, no compiler is found, or the build
+        fails. Raises :class:`LammpsError` only if LAMMPS itself cannot be loaded;
+        a damaged or unwritable cache never raises.
 
-    Returns ``None`` — with the reason in :func:`plugin_status` — when
-    ``CELLASE_NO_PLUGIN=1`` is set, no compiler is found, or the build fails.
-    Raises :class:`LammpsError` only if LAMMPS itself cannot be loaded.
+    Notes
+    -----
+    The source (:data:`PLUGIN_SOURCE`) is compiled once per user into
+    :func:`cache_dir` ``/lammps/``, at a name keyed by the LAMMPS version and the
+    SHA-256 of source, compiler and flags, through :func:`libcache.obtain
+    <cellase.calculators.libcache.obtain>`: a temporary file renamed into place,
+    the library's SHA-256 beside it (``<name>.sha256``); a cached file is used
+    only if it is a complete shared library matching that digest, else it is
+    rebuilt once (state ``"rebuilt"``); an unwritable cache means a build in a
+    private temporary directory (state ``"temporary"``, one ``RuntimeWarning``).
+    The outcome is remembered per compiler and cache for the life of the process;
+    a remembered library is verified again on every call.
+
+    Examples
+    --------
+    >>> from cellase.calculators.lammps_runtime import plugin_library, plugin_status
+    >>> path = plugin_library()  # doctest: +SKIP
+    >>> plugin_status()["summary"]  # doctest: +SKIP
+    'cached and verified (/home/me/.cache/cellase/lammps/bond_bilinear-lmp20250722-....so)'
     """
     with _lock:
         if _truthy("CELLASE_NO_PLUGIN"):
@@ -613,9 +632,13 @@ def plugin_library(
         cxx, origin = _resolve_compiler(compiler)
         key = (tuple(cxx) if cxx else ("none", origin), str(cache_dir()))
         _last_key[:] = [key]
-        if key in _plugin and _plugin[key]["state"] != "not-built":
+        if key in _plugin and _plugin[key]["state"] not in ("not-built", "invalid"):
             st = _plugin[key]
-            return st["path"] if st["state"] in ("cached", "built") else None
+            if st["state"] not in libcache.USABLE:
+                return None
+            if libcache.verify(st["path"])[0] is None:  # re-checked: ~0.1 ms
+                return st["path"]
+            # damaged since it was checked: look again (it is rebuilt once)
         status: dict[str, Any] = {
             "state": "failed",
             "path": None,
@@ -636,31 +659,47 @@ def plugin_library(
             compiler_version=plan["compiler_version"],
             sha256=plan["sha256"],
             command=shlex.join(plan["command"]),
+            cache_path=plan["path"],
         )
-        path: Path = plan["path"]
-        if path.is_file():
-            status.update(state="cached", path=path)
-            return path
-        if not build:
-            # not remembered as final: a later call with build=True compiles it
-            status.update(state="not-built", reason="not compiled yet (it is built on first use)")
-            return None
-        ok, reason, seconds = _compile(cxx, plan)
-        status["build_seconds"] = seconds
-        if not ok:
-            status["reason"] = reason
-            return None
-        status.update(state="built", path=path)
-        return path
+        what = f"the LAMMPS {PLUGIN_STYLE} plugin"
+        status.update(
+            libcache.obtain(plan["path"], _compiler_step(cxx, plan), allow_build=build, what=what)
+        )
+        return status["path"] if status["state"] in libcache.USABLE else None
+
+
+def _describe(st: dict[str, Any]) -> str:
+    """One line: what of the plugin is usable, and why (``cellase info``)."""
+    state, path = st.get("state"), st.get("path")
+    if state in ("cached", "built"):
+        return f"{state} and verified ({path})"
+    if state == "rebuilt":
+        return f"rebuilt ({path}) because {st.get('rejected')}"
+    if state == "temporary":
+        why = f"the cache cannot be written ({st.get('cache_problem')})"
+        if st.get("rejected"):
+            why += f" and {st['rejected']}"
+        return f"built in a temporary directory ({path}) because {why}"
+    if state in ("not-built", "invalid"):
+        return f"{state} - {st.get('reason')}"
+    return (
+        f"not available ({state}: {st.get('reason')}); LAMMPS calculators fall back to "
+        "bond_style table"
+    )
 
 
 def plugin_status() -> dict[str, Any]:
     """What the last :func:`plugin_library` call found (a copy).
 
-    Keys: ``state`` (``"not-built"``, ``"disabled"``, ``"cached"``, ``"built"``,
-    ``"failed"`` or ``"load-failed"``), ``path``, ``reason`` (why there is no plugin),
-    ``build_seconds``, ``compiler``, ``command`` (the compile command line), ``load_seconds`` (last
-    ``plugin load``), ``loaded`` (the style is registered in this process).
+    Keys: ``state`` (``"cached"``, ``"built"``, ``"rebuilt"``, ``"temporary"``,
+    ``"not-built"``, ``"invalid"``, ``"disabled"``, ``"failed"`` or
+    ``"load-failed"``; see :func:`cellase.calculators.libcache.obtain`), ``path``
+    (the usable library), ``cache_path``, ``verified``, ``library_sha256``,
+    ``rejected`` (why a cached file was not used), ``cache_problem`` (why the
+    cache cannot be written), ``reason`` (why there is no plugin),
+    ``build_seconds``, ``compiler``, ``command`` (the compile command line),
+    ``load_seconds`` (last ``plugin load``), ``loaded`` (the style is registered
+    in this process), ``summary`` (one line for people, as ``cellase info``).
     """
     with _lock:
         if not _last_key:
@@ -669,7 +708,14 @@ def plugin_status() -> dict[str, Any]:
             st = dict(_plugin[_last_key[0]])
         st["load_seconds"] = _loaded.get("plugin_load_seconds")
         st["loaded"] = _loaded.get("plugin_loaded", False)
+        st["summary"] = _describe(st)
         return st
+
+
+def _record_load_failure(reason: str) -> None:
+    with _lock:
+        if _last_key:
+            _plugin[_last_key[0]].update(state="load-failed", reason=reason)
 
 
 def load_plugin(lmp) -> bool:
@@ -679,10 +725,13 @@ def load_plugin(lmp) -> bool:
     instance of the process has the style (new instances "restore" it), and a
     second ``plugin load`` of the same style is ignored. So this returns True
     at once when the style is already there; otherwise it builds or reuses
-    :func:`plugin_library` and runs ``plugin load``. A failed load is recorded
-    in :func:`plugin_status` and gives False. With ``CELLASE_NO_PLUGIN=1`` it
-    gives False even if the style is registered (so the fallback path can be
-    tested in a process that has loaded the plugin before).
+    :func:`plugin_library` and runs ``plugin load``. Right before that the file
+    is verified again (complete, matching its digest): LAMMPS is never handed a
+    file that fails the check (``dlopen`` of a truncated one is a SIGBUS), and
+    one damaged since :func:`plugin_library` looked is rebuilt once. A failed
+    load is recorded in :func:`plugin_status` and gives False. With
+    ``CELLASE_NO_PLUGIN=1`` it gives False even if the style is registered (so
+    the fallback path can be tested in a process that has loaded it before).
     """
     if _truthy("CELLASE_NO_PLUGIN"):
         plugin_library()  # records the "disabled" status
@@ -691,29 +740,25 @@ def load_plugin(lmp) -> bool:
         _loaded["plugin_loaded"] = True
         return True
     path = plugin_library()
+    if path is not None and libcache.verify(path)[0] is not None:
+        path = plugin_library()  # damaged since plugin_library checked it: rebuilt once
+        if path is not None and (problem := libcache.verify(path)[0]) is not None:
+            _record_load_failure(f"refused to load {path}: {problem}")
+            return False
     if path is None:
         return False
     t0 = time.perf_counter()
     try:
         lmp.command(f'plugin load "{path}"')
     except Exception as exc:
-        with _lock:
-            if _last_key:
-                _plugin[_last_key[0]].update(
-                    state="load-failed", reason=f"plugin load failed: {exc}"
-                )
+        _record_load_failure(f"plugin load failed: {exc}")
         return False
     finally:
         _loaded["plugin_load_seconds"] = time.perf_counter() - t0
     ok = bool(lmp.has_style("bond", PLUGIN_STYLE))
     _loaded["plugin_loaded"] = ok
     if not ok:
-        with _lock:
-            if _last_key:
-                _plugin[_last_key[0]].update(
-                    state="load-failed",
-                    reason=f"plugin load {path} did not register bond style {PLUGIN_STYLE}",
-                )
+        _record_load_failure(f"plugin load {path} did not register bond style {PLUGIN_STYLE}")
     return ok
 
 

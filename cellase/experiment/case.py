@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from ..checks import check_seed
 from ..errors import ParameterError
 from ..tfm.pipeline import TFMOptions, TFMResult, virtual_tfm
 from .records import CaseRecord, TableRow, case_record
@@ -158,7 +159,7 @@ def apply_cov(atoms, cov: Mapping[str, float], seed) -> None:
     if not cov:
         return
     b = get_bonds(atoms)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(check_seed(seed))
     z = rng.standard_normal(len(b.k_t))  # one draw per bond, whatever the classes
     k_t = np.array(b.k_t, dtype=float)
     k_c = np.array(b.k_c, dtype=float)

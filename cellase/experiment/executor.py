@@ -14,7 +14,9 @@ import concurrent.futures as cf
 import os
 import signal
 import sys
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 from ..checks import check_count
 from ..errors import Interrupted, ParameterError
@@ -119,25 +121,73 @@ def run_cases(
     if executor is None and (len(cases) > 1 or scheduler is not None):
         executor, owned = make_executor(workers, scheduler)
     try:
-        if executor is None:
-            for case in cases:
-                finished(execute(case))
-            return
-        futures = [executor.submit(execute, case) for case in cases]
-        try:
-            for fut in cf.as_completed(futures):
-                finished(fut.result())
-        except BaseException:
-            for fut in futures:
-                fut.cancel()
-            _abandon(owned)
-            owned = None
-            raise
+        with _ctrl_c() as stop:
+            if executor is None:
+                for case in cases:
+                    finished(execute(case))
+                    stop.check()
+                return
+            futures = [executor.submit(execute, case) for case in cases]
+            order = {fut: k for k, fut in enumerate(futures)}
+            pending = set(futures)
+            try:
+                while pending:
+                    done, pending = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
+                    for fut in sorted(done, key=order.__getitem__):
+                        finished(fut.result())
+                    stop.check()
+            except BaseException:
+                for fut in futures:
+                    fut.cancel()
+                _abandon(owned)
+                owned = None
+                raise
     finally:
         if isinstance(owned, cf.Executor):
             owned.shutdown(wait=True, cancel_futures=True)
         elif owned is not None:
             owned.close()
+
+
+class _Stop:
+    """Ctrl-C seen: set by the SIGINT handler, checked between cases."""
+
+    def __init__(self):
+        self.event = threading.Event()
+
+    def check(self) -> None:
+        if self.event.is_set():
+            raise KeyboardInterrupt
+
+
+@contextmanager
+def _ctrl_c() -> Iterator[_Stop]:
+    """While cases run, SIGINT both raises KeyboardInterrupt and sets a flag.
+
+    The raise abandons a case computed in this process at once; the flag
+    makes sure the interruption is not lost when Python swallows that raise
+    (it does when the signal lands in a weakref callback or a ``__del__``:
+    "Exception ignored in ..."), since the loops check it between cases and
+    every 0.2 s. A handler the caller installed (anything but Python's
+    default) is left alone, as is every thread but the main one.
+    """
+    stop = _Stop()
+    own = (
+        threading.current_thread() is threading.main_thread()
+        and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    )
+
+    def on_sigint(signum, frame):
+        stop.event.set()
+        raise KeyboardInterrupt
+
+    if own:
+        signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield stop
+    finally:
+        if own:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def interrupted(saved: int, total: int, path) -> Interrupted:

@@ -34,6 +34,19 @@ Study file
     "fibres.ventral_sf.a" = [0.75, 0.81]
 
 Rules
+    * **The control** (``control``, default ``"control"``) is the variant the
+      relative changes refer to. When no variant (listed or generated) has
+      its name, the unchanged input is added first under that name — except
+      that a ``control`` *given* in a study that lists ``[variants]`` must
+      name one of its variants (a misspelt or mismatched name is an error,
+      not a silently added extra copy of the input: list the unchanged input
+      as ``[variants.control]``, an empty table, as ``inputs/study.toml``
+      does), and that the control is not added when a listed variant already
+      is the unchanged input (no overrides, no ``cov``): that is an error
+      asking for ``control = "<its name>"``, not a duplicate control.
+    * **Values**: a variant's values are checked like an input file's when the
+      study is read (wrong types, ranges and unknown keys are errors that name
+      the variant and the key).
     * **K_c follows K_t** (SPEC: K_c = 0.1 K_t always): a variant that sets a
       class's ``K_t`` but not its ``K_c`` scales ``K_c`` by the same factor.
     * **Per-bond variability** (``cov``): for each bond of the class one
@@ -89,11 +102,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..checks import check_area_strains, check_count
+from ..checks import as_python_number, check_area_strains, check_count
 from ..errors import ParameterError
 from ..tfm.pipeline import TFMOptions
 from .case import SUBSTRATES, Case, Variant, apply_cov, check_method, execute
-from .executor import progress_bar, run_cases
+from .executor import interrupted, progress_bar, run_cases
 from .records import CaseRecord
 from .store import ResultsStore, read
 from .tables import StudySummary
@@ -128,15 +141,20 @@ _TOP_KEYS = {
 }
 
 
-def _kc_follows_kt(overrides: dict[str, Any], base) -> dict[str, Any]:
+def _kc_follows_kt(name: str, overrides: dict[str, Any], base) -> dict[str, Any]:
     out = dict(overrides)
     for key, value in overrides.items():
         parts = key.split(".")
         if len(parts) == 3 and parts[0] == "fibres" and parts[2] == "K_t":
             kc = f"fibres.{parts[1]}.K_c"
-            if kc not in overrides:
+            if kc not in overrides and key in base and kc in base:
+                k_t = as_python_number(value)
+                if k_t is None:
+                    raise ParameterError(
+                        f"variant {name!r}: {key} = {value!r} must be a number (a stiffness in nN)"
+                    )
                 k_t0, k_c0 = base[key], base[kc]
-                out[kc] = float(f"{float(value) * (k_c0 / k_t0):.12g}") if k_t0 else k_c0
+                out[kc] = float(f"{k_t * (k_c0 / k_t0):.12g}") if k_t0 else k_c0
     return out
 
 
@@ -151,16 +169,24 @@ def _check_cov(name: str, cov) -> dict[str, float]:
             raise ParameterError(
                 f"variant {name!r}: cov names {cls!r}; valid fibre classes: {list(FIBRE_CLASSES)}"
             )
-        if isinstance(v, bool) or not isinstance(v, int | float) or not (0 <= v < 10):
+        x = as_python_number(v)
+        if x is None or not (0 <= x < 10):
             raise ParameterError(f"variant {name!r}: cov[{cls!r}] = {v!r}; expected 0 <= CoV < 10")
-        out[cls] = float(v)
+        out[cls] = float(x)
     return out
 
 
 def _value_list(section: str, key: str, values) -> list:
-    if not isinstance(values, list) or not values:
+    if not isinstance(values, list | tuple) or not values:
         raise ParameterError(f"[{section}] {key!r} = {values!r}; expected a non-empty list")
-    return values
+    return list(values)
+
+
+def _table(data: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    table = data.get(key) or {}
+    if not isinstance(table, Mapping):
+        raise ParameterError(f"[{key}] must be a table, got {table!r}")
+    return table
 
 
 @dataclass
@@ -194,8 +220,11 @@ class Study:
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], source: str = "<dict>") -> Study:
         """Validate a study given as a mapping (the TOML file's content)."""
+        from ..errors import UnknownParameterError
         from ..materials import load_params
 
+        if not isinstance(data, Mapping):
+            raise ParameterError(f"a study must be a mapping (a TOML table), got {data!r}")
         unknown = set(data) - _TOP_KEYS
         if unknown:
             raise ParameterError(
@@ -221,19 +250,27 @@ class Study:
         except ParameterError as exc:
             raise ParameterError(f"{source}: [tfm]: {exc}") from None
         input_ = data.get("input")
+        if input_ is not None and not isinstance(input_, str | os.PathLike):
+            raise ParameterError(
+                f"input = {input_!r}; expected the path of a cell input TOML file (or no "
+                "input: the shipped HUVEC)"
+            )
         base = load_params(input_)
 
         raw: list[tuple[str, dict, dict]] = []
-        for name, body in (data.get("variants") or {}).items():
+        for name, body in _table(data, "variants").items():
+            if not isinstance(name, str) or not name:
+                raise ParameterError(f"variant name {name!r} must be a non-empty string")
             if not isinstance(body, Mapping):
                 raise ParameterError(f"variant {name!r} must be a table, got {body!r}")
             body = dict(body)
             cov = _check_cov(name, body.pop("cov", {}))
             raw.append((name, body, cov))
-        for key, values in (data.get("one_at_a_time") or {}).items():
+        explicit = [r[0] for r in raw]
+        for key, values in _table(data, "one_at_a_time").items():
             for v in _value_list("one_at_a_time", key, values):
                 raw.append((f"{key}={v}", {key: v}, {}))
-        grid = data.get("grid") or {}
+        grid = _table(data, "grid")
         if grid:
             keys = list(grid)
             lists = [_value_list("grid", k, grid[k]) for k in keys]
@@ -241,7 +278,21 @@ class Study:
                 name = ",".join(f"{k}={v}" for k, v in zip(keys, combo, strict=True))
                 raw.append((name, dict(zip(keys, combo, strict=True)), {}))
         control = data.get("control", "control")
-        if control not in [r[0] for r in raw]:
+        if not isinstance(control, str) or not control:
+            raise ParameterError(f"control = {control!r}; expected the name of a variant")
+        if control not in [r[0] for r in raw]:  # the rule of the module docstring
+            if "control" in data and explicit:
+                raise ParameterError(
+                    f"control = {control!r} names none of the study's variants "
+                    f"{[r[0] for r in raw]}; name one of them, or list the unchanged input "
+                    f"as [variants.{control}] (an empty table)"
+                )
+            copies = [n for n, over, cov in raw[: len(explicit)] if not over and not cov]
+            if copies:
+                raise ParameterError(
+                    f"variant {copies[0]!r} is the unchanged input, and the control "
+                    f"{control!r} would be a second copy of it; set control = {copies[0]!r}"
+                )
             raw.insert(0, (control, {}, {}))  # the unchanged input
         names = [r[0] for r in raw]
         dup = sorted({n for n in names if names.count(n) > 1})
@@ -251,8 +302,13 @@ class Study:
         for name, overrides, cov in raw:
             if "/" in name:
                 raise ParameterError(f"variant name {name!r} may not contain '/'")
-            full = _kc_follows_kt(overrides, base)
-            load_params(input_, overrides=full)  # validates every key and value now
+            try:
+                full = _kc_follows_kt(name, overrides, base)
+                load_params(input_, overrides=full)  # validates every key and value now
+            except (ParameterError, UnknownParameterError) as exc:
+                if str(exc).startswith(f"variant {name!r}"):
+                    raise
+                raise type(exc)(f"variant {name!r}: {exc}") from None
             variants.append(Variant(name, full, cov))
         return cls(
             variants=variants,
@@ -414,6 +470,8 @@ def run(
 
     try:
         run_cases(todo, finished, workers=workers, executor=executor, scheduler=scheduler)
+    except KeyboardInterrupt:
+        raise interrupted(len(store.done), total, path) from None
     finally:
         if bar is not None:
             bar.close()

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..checks import check_positive
+from ..checks import check_positive, check_seed
 from ..errors import ParameterError
 
 __all__ = ["DEFAULT_DENSITY", "PIXEL_UM", "FieldOfView", "random_markers"]
@@ -212,5 +212,5 @@ def random_markers(
             f"density = {density!r} /µm² over {(x1 - x0):.4g} × {(y1 - y0):.4g} µm gives "
             f"{n} markers; expected at most 5e7"
         )
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(check_seed(seed))
     return rng.uniform((x0, y0), (x1, y1), size=(n, 2))

@@ -58,7 +58,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..checks import check_count, check_flag
+from ..checks import check_count, check_flag, check_seed
 from ..errors import GeometryError, ParameterError
 from .markers import DEFAULT_DENSITY, PIXEL_UM, FieldOfView, random_markers
 from .strain import (
@@ -363,6 +363,7 @@ def virtual_tfm(
     """
     from .bspline import BSplineGrid
 
+    seed = check_seed(seed, accept=(np.random.SeedSequence,))
     if options is None:
         opts = TFMOptions.from_mapping(kwargs)
     elif not isinstance(options, TFMOptions):
