@@ -169,7 +169,7 @@ def run(
         for i in range(cells)
         for eps in eps_list
     ]
-    stored = [] if store is None else load(path).rows
+    stored = [] if store is None else read(path, "tfm", check=False).rows  # verified
     rows = {
         (r.cell, r.area_strain): r
         for r in stored

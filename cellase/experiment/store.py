@@ -196,7 +196,7 @@ class StoredJob:
     path: str
 
 
-def read(path: str | os.PathLike, kind: str) -> StoredJob:
+def read(path: str | os.PathLike, kind: str, *, check: bool = True) -> StoredJob:
     """Read the finished cases of a results file of one kind of job.
 
     Parameters
@@ -205,6 +205,9 @@ def read(path: str | os.PathLike, kind: str) -> StoredJob:
         The file.
     kind : {"tfm", "study"}
         The job kind the caller expects.
+    check : bool
+        Verify the checksums of every case read (default); ``False`` only for
+        a file a :class:`ResultsStore` has just opened (and so verified).
 
     Raises
     ------
@@ -241,7 +244,7 @@ def read(path: str | os.PathLike, kind: str) -> StoredJob:
             cases.sort(key=lambda c: (c[0].name, float(c[1].attrs["area_strain"])))
             for cg, g in cases:
                 with read_errors(p, g.name):
-                    if marked:  # format 1 had no checksums
+                    if marked and check:  # format 1 had no checksums
                         verify(cg, str(p), only=("network",))
                         verify(g, str(p))
                     rows.append(row_from_group(g, variant))

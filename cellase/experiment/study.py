@@ -374,7 +374,10 @@ def load(path: str | os.PathLike) -> StudySummary:
     FileFormatError
         Not a cellase study file, or a newer format.
     """
-    job = read(path, "study")
+    return _summary(read(path, "study"))
+
+
+def _summary(job) -> StudySummary:
     variants = [v["name"] for v in job.settings["variants"]]
     return StudySummary.from_runs(
         job.rows, job.settings["control"], variants, job.timings, path=job.path
@@ -475,7 +478,7 @@ def run(
     finally:
         if bar is not None:
             bar.close()
-    summary = load(path)
+    summary = _summary(read(path, "study", check=False))  # the store verified what it found
     summary.n_executed, summary.n_reused = len(todo), total - len(todo)
     if outputs and summary.rows:
         written = write_outputs(summary, path)
