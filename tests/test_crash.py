@@ -83,7 +83,7 @@ def _killed_at(tmp_path, patch: str, call: str) -> int:
         + call
         + "\n"
     )
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(TESTS.parent)}
     return subprocess.run([sys.executable, str(script)], env=env, timeout=600).returncode
 
 
@@ -140,7 +140,7 @@ def test_ctrl_c_is_clean(tmp_path):
     cmd = [sys.executable, "-m", "cellase", "tfm", "--cells", "3", "--seed", "4", *sets]
     cmd += ["--marker-sets", "1", "--no-figures", "--workers", "2", "--no-progress"]
     cmd += ["--out", str(out)]
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(TESTS.parent)}
     proc = subprocess.Popen(
         cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
     )

@@ -230,7 +230,7 @@ def test_resume_after_interruption(tmp_path):
         cellase.study.run(study, {str(out)!r}, workers=1, progress=False, verbose=False)
     """)
     )
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).parents[1])}
     proc = subprocess.Popen([sys.executable, str(script)], env=env)
     try:
         deadline = time.monotonic() + 300

@@ -380,6 +380,7 @@ def test_same_results_for_any_worker_count(small_run, tmp_path):
         f"cellase.tfm.run(out={str(serial)!r}, figures=False, workers=1, **SMALL_RUN)\n"
     )
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    env["PYTHONPATH"] = os.path.dirname(os.path.dirname(__file__))  # this checkout's cellase
     subprocess.run([sys.executable, "-c", script], env=env, check=True, timeout=600)
     a, b = _datasets(out), _datasets(serial)
     assert a.keys() == b.keys()

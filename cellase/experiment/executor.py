@@ -121,7 +121,7 @@ def run_cases(
     if executor is None and (len(cases) > 1 or scheduler is not None):
         executor, owned = make_executor(workers, scheduler)
     try:
-        with _ctrl_c() as stop:
+        with _ctrl_c(abandon_here=executor is None) as stop:
             if executor is None:
                 for case in cases:
                     finished(execute(case))
@@ -161,15 +161,17 @@ class _Stop:
 
 
 @contextmanager
-def _ctrl_c() -> Iterator[_Stop]:
-    """While cases run, SIGINT both raises KeyboardInterrupt and sets a flag.
+def _ctrl_c(abandon_here: bool) -> Iterator[_Stop]:
+    """While cases run, SIGINT sets a flag that the loops check between cases and every 0.2 s.
 
-    The raise abandons a case computed in this process at once; the flag
-    makes sure the interruption is not lost when Python swallows that raise
-    (it does when the signal lands in a weakref callback or a ``__del__``:
-    "Exception ignored in ..."), since the loops check it between cases and
-    every 0.2 s. A handler the caller installed (anything but Python's
-    default) is left alone, as is every thread but the main one.
+    With ``abandon_here`` (cases computed in this process) it also raises
+    KeyboardInterrupt, which abandons the running case at once; the flag makes
+    sure the interruption is not lost when Python swallows that raise (it does
+    when the signal lands in a weakref callback or a ``__del__``: "Exception
+    ignored in ..."). With workers elsewhere the flag alone is enough, and no
+    raise can land in such a callback. A handler the caller installed
+    (anything but Python's default) is left alone, as is every thread but the
+    main one.
     """
     stop = _Stop()
     own = (
@@ -179,7 +181,8 @@ def _ctrl_c() -> Iterator[_Stop]:
 
     def on_sigint(signum, frame):
         stop.event.set()
-        raise KeyboardInterrupt
+        if abandon_here:
+            raise KeyboardInterrupt
 
     if own:
         signal.signal(signal.SIGINT, on_sigint)

@@ -53,9 +53,15 @@ def load(path: str | os.PathLike) -> TFMTable:
     return TFMTable(rows=job.rows, settings=job.settings, path=job.path)
 
 
-def _settings_key(settings: dict) -> str:
-    """What must match for finished cases in a file to be reused (all but the cell count)."""
-    return json.dumps({k: v for k, v in settings.items() if k != "cells"}, sort_keys=True)
+def _settings_key(settings: dict, params) -> str:
+    """What must match for finished cases in a file to be reused: all but the cell count.
+
+    The input counts by its parameter values, not by where its file lies (a
+    reinstalled cellase, or the same input copied elsewhere, resumes).
+    """
+    key = {k: v for k, v in settings.items() if k != "cells"}
+    key["input"] = dict(params)
+    return json.dumps(key, sort_keys=True, default=str)
 
 
 def run(
@@ -159,7 +165,9 @@ def run(
     store = (
         None
         if path is None
-        else ResultsStore(path, "tfm", settings, _settings_key(settings), overwrite=overwrite)
+        else ResultsStore(
+            path, "tfm", settings, _settings_key(settings, params), overwrite=overwrite
+        )
     )
     say = print if verbose else (lambda *a, **k: None)
     say(f"cellase tfm: {params.source}, {cells} cell(s), seed {seed}, substrate {model!r}")
