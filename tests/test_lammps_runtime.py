@@ -300,6 +300,15 @@ def _sub_env(cache, **extra) -> dict[str, str]:
     return {**_clean_env(), **cxx, "PYTHONPATH": root, "CELLASE_CACHE": str(cache), **extra}
 
 
+def _child_json(code: str, env: dict[str, str]):
+    """Run *code* in a child Python; it must exit 0; return the JSON of its last line."""
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=180
+    )
+    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 @pytest.fixture(scope="module")
 def good_library(tmp_path_factory):
     """(file name, bytes) of a correctly built plugin, built once into a throwaway cache."""
@@ -406,15 +415,7 @@ def test_damaged_plugin_never_reaches_lammps(good_library, tmp_path, how):
         "ok = r.load_plugin(r.new_lammps())\n"
         "print(json.dumps({'ok': ok, 'state': r.plugin_status()['state']}))\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        env=_sub_env(tmp_path),
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == {"ok": True, "state": "rebuilt"}
+    assert _child_json(code, _sub_env(tmp_path)) == {"ok": True, "state": "rebuilt"}
 
 
 @needs_plugin
@@ -427,15 +428,7 @@ def test_plugin_damaged_after_lookup_is_checked_again_before_loading(tmp_path):
         "print(json.dumps({'ok': ok, 'state': r.plugin_status()['state'],\n"
         "                  'same': p.read_bytes() == data}))\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        env=_sub_env(tmp_path),
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
-    res = json.loads(out.stdout.strip().splitlines()[-1])
+    res = _child_json(code, _sub_env(tmp_path))
     assert res == {"ok": True, "state": "rebuilt", "same": True}
 
 
@@ -481,15 +474,10 @@ def test_incomplete_build_output_is_never_used(good_library, tmp_path, monkeypat
         "ok = r.load_plugin(r.new_lammps())\n"
         "print(json.dumps({'ok': ok, 'state': r.plugin_status()['state']}))\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        env=_sub_env(tmp_path / "cache2", CXX=str(fake)),
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert out.returncode == 0, (out.returncode, out.stderr[-2000:])
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == {"ok": False, "state": "failed"}
+    assert _child_json(code, _sub_env(tmp_path / "cache2", CXX=str(fake))) == {
+        "ok": False,
+        "state": "failed",
+    }
 
 
 def _make_unwritable(how: str, cache: Path, monkeypatch) -> None:
