@@ -35,7 +35,7 @@ import numpy as np
 from ..checks import check_seed
 from ..errors import ParameterError
 from ..tfm.pipeline import TFMOptions, TFMResult, virtual_tfm
-from .records import CaseRecord, TableRow, case_record
+from .records import CaseRecord, TableRow, case_name, case_record
 
 __all__ = [
     "DEFAULT_SUBSTRATE",
@@ -131,7 +131,7 @@ class Case:
     @property
     def key(self) -> str:
         """``variant/cell_NNN/area_strain_ε``: the case's name."""
-        return f"{self.variant.name}/cell_{self.cell:03d}/area_strain_{self.area_strain:g}"
+        return f"{self.variant.name}/cell_{self.cell:03d}/{case_name(self.area_strain)}"
 
 
 def apply_cov(atoms, cov: Mapping[str, float], seed) -> None:

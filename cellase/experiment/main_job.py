@@ -25,7 +25,6 @@ One cell, the direct measure only, nothing written (about 10 s):
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -35,7 +34,7 @@ from ..tfm.pipeline import DEFAULT_MARKER_SETS, TFMOptions
 from .case import Case, Variant, check_method, make_substrate
 from .executor import interrupted, progress_bar, run_cases
 from .records import CaseRecord
-from .store import ResultsStore, read
+from .store import ResultsStore, read, settings_key
 from .tables import TFMTable
 
 __all__ = ["load", "run"]
@@ -51,17 +50,6 @@ def load(path: str | os.PathLike) -> TFMTable:
     """
     job = read(path, "tfm")
     return TFMTable(rows=job.rows, settings=job.settings, path=job.path)
-
-
-def _settings_key(settings: dict, params) -> str:
-    """What must match for finished cases in a file to be reused: all but the cell count.
-
-    The input counts by its parameter values, not by where its file lies (a
-    reinstalled cellase, or the same input copied elsewhere, resumes).
-    """
-    key = {k: v for k, v in settings.items() if k != "cells"}
-    key["input"] = dict(params)
-    return json.dumps(key, sort_keys=True, default=str)
 
 
 def run(
@@ -166,7 +154,7 @@ def run(
         None
         if path is None
         else ResultsStore(
-            path, "tfm", settings, _settings_key(settings, params), overwrite=overwrite
+            path, "tfm", settings, settings_key(settings, params), overwrite=overwrite
         )
     )
     say = print if verbose else (lambda *a, **k: None)
@@ -177,12 +165,12 @@ def run(
         for i in range(cells)
         for eps in eps_list
     ]
+    wanted = {(c.cell, c.area_strain) for c in cases}
     stored = [] if store is None else read(path, "tfm", check=False).rows  # verified
     rows = {
         (r.cell, r.area_strain): r
         for r in stored
-        if store.is_done(variant.name, r.cell, r.area_strain)
-        and any(c.cell == r.cell and c.area_strain == r.area_strain for c in cases)
+        if (r.cell, r.area_strain) in wanted and store.is_done(variant.name, r.cell, r.area_strain)
     }
     todo = [c for c in cases if (c.cell, c.area_strain) not in rows]
     bar = progress_bar(len(cases), 0, "case", "cellase tfm", progress)

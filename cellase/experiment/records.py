@@ -27,7 +27,7 @@ import numpy as np
 from ase import Atoms
 from numpy.typing import NDArray
 
-__all__ = ["SCALARS", "CaseRecord", "TableRow", "case_record"]
+__all__ = ["SCALARS", "CaseRecord", "TableRow", "case_name", "case_record"]
 
 #: Scalar datasets of a case group (the table's numeric measures).
 SCALARS = (
@@ -39,6 +39,17 @@ SCALARS = (
     "delta_eps_A_spread",
     "delta_eps_A_direct",
 )
+
+
+def case_name(area_strain: float) -> str:
+    """The name of a load case (its HDF5 group), ``area_strain_<ε:g>``.
+
+    Examples
+    --------
+    >>> case_name(0.1), case_name(0.0)
+    ('area_strain_0.1', 'area_strain_0')
+    """
+    return f"area_strain_{area_strain:g}"
 
 
 @dataclass(frozen=True)

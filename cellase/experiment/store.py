@@ -90,9 +90,17 @@ import h5py
 from ..errors import FileFormatError, ParameterError
 from ..io.integrity import LIBVER, READ_ERRORS, read_errors, seal, verify
 from ..version import __version__
-from .records import SCALARS, CaseRecord, TableRow
+from .records import SCALARS, CaseRecord, TableRow, case_name
 
-__all__ = ["FORMATS", "FORMAT_VERSION", "ResultsStore", "StoredJob", "case_name", "read"]
+__all__ = [
+    "FORMATS",
+    "FORMAT_VERSION",
+    "ResultsStore",
+    "StoredJob",
+    "case_name",
+    "read",
+    "settings_key",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -105,23 +113,30 @@ FORMATS = {
 _COMPRESSION = dict(compression="gzip", compression_opts=4, shuffle=True)
 
 
-def case_name(area_strain: float) -> str:
-    """The group name of a load case, ``area_strain_<ε:g>``.
+def settings_key(settings: dict[str, Any], params) -> str:
+    """What a file's finished cases must match to be reused: the job but its cell count.
+
+    The input counts by its parameter values (``params``), not by where its
+    file lies: a reinstalled cellase, or the same input copied elsewhere,
+    resumes.
 
     Examples
     --------
-    >>> case_name(0.1), case_name(0.0)
-    ('area_strain_0.1', 'area_strain_0')
+    >>> settings_key({"cells": 5, "seed": 0, "input": "a/huvec.toml"}, {"K": 1.0})
+    '{"input": {"K": 1.0}, "seed": 0}'
     """
-    return f"area_strain_{area_strain:g}"
+    key = {k: v for k, v in settings.items() if k != "cells"}
+    key["input"] = dict(params)
+    return json.dumps(key, sort_keys=True, default=str)
 
 
 def _kind_of(fmt) -> str | None:
     return next((k for k, (f, _) in FORMATS.items() if f == fmt), None)
 
 
-def _variant_root(kind: str, variant: str) -> str:
-    return f"runs/{variant}" if kind == "study" else ""
+def _cell_path(kind: str, variant: str, cell: int) -> str:
+    """``cell_NNN`` below the variant's root ("/" for the main job, ``runs/<variant>``)."""
+    return f"runs/{variant}/cell_{cell:03d}" if kind == "study" else f"cell_{cell:03d}"
 
 
 def _diff(old: Any, new: Any, prefix: str = "") -> list[str]:
@@ -401,8 +416,7 @@ class ResultsStore:
             for key, value in src.attrs.items():
                 dst.attrs[key] = value
             for variant, cell in sorted(self._cells):
-                base = _variant_root(self.kind, variant)
-                name = f"{base}/cell_{cell:03d}".lstrip("/")
+                name = _cell_path(self.kind, variant, cell)
                 cg = dst.require_group(name)
                 for key, value in src[name].attrs.items():
                     cg.attrs[key] = value
@@ -411,7 +425,7 @@ class ResultsStore:
             for variant, cell, eps in sorted(self.done):
                 if (variant, cell) not in self._cells:
                     continue
-                name = f"{_variant_root(self.kind, variant)}/cell_{cell:03d}".lstrip("/")
+                name = _cell_path(self.kind, variant, cell)
                 src.copy(src[f"{name}/{case_name(eps)}"], dst[name], case_name(eps))
                 kept.add((variant, cell, eps))
         os.replace(tmp, self.path)
@@ -436,7 +450,7 @@ class ResultsStore:
         from .. import io
 
         row = record.row
-        cell_path = f"{_variant_root(self.kind, row.variant)}/cell_{row.cell:03d}".lstrip("/")
+        cell_path = _cell_path(self.kind, row.variant, row.cell)
         stamp = finished or datetime.datetime.now(datetime.UTC).isoformat()
         with h5py.File(self.path, "a", libver=LIBVER) as f:
             if (row.variant, row.cell) not in self._cells:

@@ -94,7 +94,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import csv
 import itertools
-import json
 import os
 import tomllib
 from collections.abc import Mapping
@@ -108,7 +107,7 @@ from ..tfm.pipeline import TFMOptions
 from .case import SUBSTRATES, Case, Variant, apply_cov, check_method, execute
 from .executor import interrupted, progress_bar, run_cases
 from .records import CaseRecord
-from .store import ResultsStore, read
+from .store import ResultsStore, read, settings_key
 from .tables import StudySummary
 
 __all__ = [
@@ -360,10 +359,7 @@ class Study:
         """What a file's finished runs must match to be reused (all but the cell count)."""
         from ..materials import load_params
 
-        d = self.to_dict()
-        d.pop("cells")
-        d["input"] = dict(load_params(self.input))  # the parameters, wherever the file lies
-        return json.dumps(d, sort_keys=True, default=str)
+        return settings_key(self.to_dict(), load_params(self.input))
 
 
 def load(path: str | os.PathLike) -> StudySummary:

@@ -381,21 +381,11 @@ def virtual_tfm(
     intervals, vicinity_scale, margin_um = opts.intervals, opts.vicinity_scale, opts.margin_um
     direct_stride, include_prestretch = opts.direct_stride, opts.include_prestretch
     registration, fttc, keep_images = opts.registration, opts.fttc, opts.keep_images
-    settings = dict(
-        images=images,
-        direct=direct,
-        traction=traction,
-        marker_sets=marker_sets,
-        seed=None if isinstance(seed, np.random.SeedSequence) else seed,
-        density=density,
-        diameter_px=diameter_px,
-        noise=noise,
-        pixel_um=pixel_um,
-        intervals=intervals,
-        vicinity_scale=vicinity_scale,
-        margin_um=margin_um,
-        direct_stride=direct_stride,
-        include_prestretch=include_prestretch,
+    settings = {
+        k: v for k, v in opts.to_dict().items() if k not in ("registration", "fttc", "keep_images")
+    }
+    settings.update(
+        traction=traction, seed=None if isinstance(seed, np.random.SeedSequence) else seed
     )
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
