@@ -144,13 +144,16 @@ def _cmd_tfm(args: argparse.Namespace) -> int:
         traction=not args.no_traction,
         marker_sets=args.marker_sets,
         method=args.method,
+        protocol=args.protocol,
         overrides=_parse_set(args.set),
         figures=not args.no_figures,
         workers=args.workers,
         overwrite=args.overwrite,
         progress=not args.no_progress,
     )
-    return 0 if all(r.converged for r in table.rows) else 3
+    # the reference protocol's LM state is unconverged by design (its 10 iterations)
+    done = args.protocol == "reference" or all(r.converged for r in table.rows)
+    return 0 if done else 3
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
@@ -242,7 +245,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="HDF5 results file ('none': no file; finished cases of the same job are kept)",
     )
     p.add_argument("--marker-sets", type=int, default=3, help="marker sets per case (3)")
-    p.add_argument("--method", default="monolithic", help="coupling: monolithic (default) or lm")
+    p.add_argument(
+        "--method",
+        default=None,
+        help="coupling: monolithic or lm (default: the protocol's, monolithic for exact)",
+    )
+    p.add_argument(
+        "--protocol",
+        default="exact",
+        choices=("exact", "reference"),
+        help="exact (default) or reference: the published procedure (10 LM iterations, "
+        "mesh-node markers, bUnwarpJ's weights) beside the exact direct Δε_A",
+    )
     p.add_argument(
         "--no-images",
         action="store_true",

@@ -166,6 +166,8 @@ SCHEMA: dict[str, _Spec] = {
     "membrane.polygon_box": _Spec("float", 10.0, 1e4),
     "membrane.n_vertices": _Spec("int", 3, 64),
     "membrane.min_cell_area": _Spec("float", 0.0, 1e8),
+    "membrane.size_rule": _Spec("str", choices=("area", "box")),
+    "membrane.cell_area_range": _Spec("frange", 0.0, 1e8, lo_open=True),
     "nucleus.centre": _Spec("point"),
     "nucleus.angle_deg": _Spec("angle"),
     "nucleus.semi_major_range": _Spec("frange", 0.0, 1e4, lo_open=True),

@@ -90,7 +90,7 @@ def test_counts_in_spec_ranges(cells, seed):
     s = summary(atoms)
     poly = np.array(atoms.info["cellase_membrane"])
     area = polygon_area(poly)
-    assert len(poly) == 6 and area >= 3000.0
+    assert len(poly) == 6 and 5000.0 - 1e-6 <= area <= 7500.0 + 1e-6  # size_rule "area"
     assert 200 <= s["n_fa"] <= 300
     assert 35 <= s["fibres"]["ventral_sf"] <= 40
     assert s["bonds"]["ventral_sf"] == s["fibres"]["ventral_sf"]
@@ -99,8 +99,8 @@ def test_counts_in_spec_ranges(cells, seed):
     assert s["fibres"]["nuclear_actin"] == 50
     assert s["bonds"]["membrane"] == s["nodes"]["membrane"]  # closed ring
     assert s["bonds"]["nuclear_membrane"] == s["nodes"]["nuclear_membrane"]
-    # a few hundred to a thousand-odd cortex nodes (FACTS: ~1200 raw in 4000 µm²)
-    assert 400 < s["nodes"]["cortex"] < 2000
+    # a cortex node per ~2.5 µm² (radius 1.75 µm): 2,000-3,000 cortex nodes in 5,000-7,500 µm²
+    assert 1500 < s["nodes"]["cortex"] < 3500
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -243,8 +243,8 @@ def test_focal_adhesions_and_stress_fibres(cells, seed):
 
 
 def test_raw_network_has_short_fibres():
-    raw = endothelial_cell(params={"min_fibre_length": 0.0}, seed=2)
-    merged = endothelial_cell(seed=2)
+    raw = endothelial_cell(params={"min_fibre_length": 0.0}, seed=3)
+    merged = endothelial_cell(seed=3)
     br, bm = get_bonds(raw), get_bonds(merged)
     cm_r = br.of_class("cortex") | br.of_class("membrane")
     cm_m = bm.of_class("cortex") | bm.of_class("membrane")
@@ -312,13 +312,51 @@ def test_cell_network_core():
 
 
 def test_random_polygon():
-    params = load_params()
+    params = load_params({"membrane.size_rule": "box"})
     rng = np.random.default_rng(11)
     for _ in range(5):
         poly = random_polygon(params, rng)
         assert len(poly) == 6 and polygon_area(poly) >= 3000.0
         assert np.all((poly >= 0) & (poly <= 100))
         validate_convex_polygon(poly)
+
+
+def test_random_polygon_area_rule_scales_the_box_shape():
+    # the same draws as the box rule, plus one uniform area: the shape scaled about its centroid
+    box = load_params({"membrane.size_rule": "box"})
+    area = load_params({"membrane.cell_area_range": [6000.0, 6000.0]})
+    p_box = random_polygon(box, np.random.default_rng(11))
+    p_area = random_polygon(area, np.random.default_rng(11))
+    assert polygon_area(p_area) == pytest.approx(6000.0, rel=1e-12)
+    c = polygon_centroid(p_box)
+    np.testing.assert_allclose(polygon_centroid(p_area), c, atol=1e-9)
+    k = np.sqrt(6000.0 / polygon_area(p_box))
+    np.testing.assert_allclose(p_area, c + k * (p_box - c), rtol=0, atol=1e-9)
+    validate_convex_polygon(p_area)
+
+
+def test_cell_size_matches_the_reference_density():
+    # SPEC §1: ≈ 0.04 FA/µm² (200-300 FAs on 5,000-7,500 µm²); the old "box" rule gave 0.05-0.08
+    dens = {}
+    for rule in ("area", "box"):
+        p = {"membrane.size_rule": rule, "cortex.poisson_radius": 2.5}  # coarse: fast
+        p["focal_adhesions.n_fa_range"] = [200, 300]
+        d = []
+        for seed in range(30):
+            atoms = endothelial_cell(params=p, seed=seed)
+            n_fa = int(atoms.arrays["fa"].sum())
+            d.append(n_fa / polygon_area(np.array(atoms.info["cellase_membrane"])))
+        dens[rule] = np.array(d)
+    assert 0.036 < np.median(dens["area"]) < 0.045
+    assert np.all((dens["area"] >= 200 / 7500 - 1e-12) & (dens["area"] <= 300 / 5000 + 1e-12))
+    assert np.median(dens["box"]) > 0.055  # the literal rule is one setting away, and denser
+
+
+def test_default_cortex_bond_is_the_reference_filament_length(cells):
+    # SPEC §1: the cortex stiffness comes from a 1.5 µm mean filament; radius 1.75 µm gives it
+    bonds = [get_bonds(cells[s]) for s in SEEDS]
+    means = [b.r0[b.of_class("cortex")].mean() for b in bonds]
+    assert np.mean(means) == pytest.approx(1.5, abs=0.03)
 
 
 # --------------------------------------------------------------------------

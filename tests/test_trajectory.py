@@ -78,7 +78,7 @@ def test_relaxation_trajectory_read_by_mdanalysis(network, relaxed_trajectory):
     assert t["n"] == writer.n_frames == len(expected)
 
     u = io.read_trajectory(writer.dcd_path)
-    assert u.atoms.n_atoms == len(network) == 3066
+    assert u.atoms.n_atoms == len(network) == 3913
     assert len(u.trajectory) == len(expected)
     for ts in u.trajectory:
         step, pos = expected[ts.frame]
@@ -97,13 +97,13 @@ def test_relaxation_trajectory_read_by_mdanalysis(network, relaxed_trajectory):
     bonds = u.bonds
     # MDAnalysis merges bonds joining the same pair: two perinuclear SFs of this network
     # share an FA and their nuclear relay point, so one pair has two bonds
-    assert len(b) == 4978
-    assert len(bonds) == len(np.unique(np.sort(np.stack([b.i, b.j], 1), axis=1), axis=0)) == 4977
+    assert len(b) == 6310
+    assert len(bonds) == len(np.unique(np.sort(np.stack([b.i, b.j], 1), axis=1), axis=0)) == 6309
     names = io.bond_type_names()
     got = _pairs_with_class(bonds.indices, [names[bond.type] for bond in bonds])
     want = _pairs_with_class(np.stack([b.i, b.j], 1), [FIBRE_CLASSES[c] for c in b.fibre_class])
     assert got == want
-    assert sum(c == "junction" for c in got.values()) == 55
+    assert sum(c == "junction" for c in got.values()) == 62
     assert np.array_equal(u.atoms.resids, network.arrays["cell_id"] + 1)
     kinds = io.atom_type_names()
     assert [kinds[x] for x in u.atoms.types] == [
@@ -126,7 +126,7 @@ def test_relaxation_trajectory_read_by_mdanalysis(network, relaxed_trajectory):
     from MDAnalysis.lib.formats.libdcd import DCDFile
 
     with DCDFile(str(writer.dcd_path)) as f:
-        assert (f.header["natoms"], f.header["nsavc"], f.header["istart"]) == (3066, 4, 0)
+        assert (f.header["natoms"], f.header["nsavc"], f.header["istart"]) == (3913, 4, 0)
         assert f.header["is_periodic"] == 0
         assert "cellase relaxation trajectory" in f.header["remarks"]
 
@@ -221,7 +221,7 @@ def test_open_writer_is_readable(network, tmp_path):
 
 def test_wrong_atoms_rejected(network, tmp_path):
     w = io.TrajectoryWriter(tmp_path / "t", network)
-    with pytest.raises(TopologyError, match=r"frame of 3065 atoms .* has 3066 atoms"):
+    with pytest.raises(TopologyError, match=r"frame of 3912 atoms .* has 3913 atoms"):
         w.write(network[:-1])
     swapped = network[np.r_[1, 0, 2 : len(network)]]
     with pytest.raises(TopologyError, match="node_id order differs"):
@@ -237,7 +237,7 @@ def test_wrong_atoms_rejected(network, tmp_path):
     # appending another network
     small = Atoms(positions=[[0, 0, 0], [1, 0, 0]])
     set_bonds(small, [0], [1], "cortex")
-    with pytest.raises(TopologyError, match="holds frames of 3066 atoms; these atoms are 2"):
+    with pytest.raises(TopologyError, match="holds frames of 3913 atoms; these atoms are 2"):
         io.TrajectoryWriter(tmp_path / "t", small, mode="a")
     with pytest.raises(ParameterError, match="interval"):
         w2 = io.TrajectoryWriter(tmp_path / "u", small)

@@ -20,8 +20,8 @@ def test_01_single_cell(tmp_path):
     out = load("01_single_cell").main(seed=1, out_dir=tmp_path)
     c = out["counts"]
     # regression numbers of the seed-1 HUVEC network (generator + default input)
-    assert (c["n_nodes"], c["n_fa"], c["n_bonds"]) == (1110, 264, 1792)
-    assert c["fibres"]["ventral_sf"] == 39 and c["fibres"]["perinuclear_sf"] == 10
+    assert (c["n_nodes"], c["n_fa"], c["n_bonds"]) == (2323, 281, 3689)
+    assert c["fibres"]["ventral_sf"] == 37 and c["fibres"]["perinuclear_sf"] == 18
     r0, r10 = out["results"][0.0], out["results"][0.1]
     for r in (r0, r10):
         assert r["residual"] < 1e-9
@@ -30,8 +30,8 @@ def test_01_single_cell(tmp_path):
         assert r["net_force"] <= np.sqrt(c["n_nodes"] - c["n_fa"]) * r["residual"]
         assert abs(r["net_torque"]) < 1e-7
         assert r["contractile_moment"] < 0  # the cell pulls its FAs inwards
-    assert r0["mean_fa_force"] == pytest.approx(2.019, abs=1e-3)
-    assert r10["mean_fa_force"] == pytest.approx(3.011, abs=1e-3)
+    assert r0["mean_fa_force"] == pytest.approx(1.952, abs=1e-3)
+    assert r10["mean_fa_force"] == pytest.approx(3.037, abs=1e-3)
     assert out["figure"].stat().st_size > 50_000
     for name in ("01_cell.h5", "01_relaxed_10.h5", "01_cell.data"):
         assert (tmp_path / name).is_file()
@@ -43,12 +43,12 @@ def test_02_monolayer(tmp_path):
     out = load("02_monolayer").main(seed=0, out_dir=tmp_path, n_cells=2, interval=2)
     c = out["counts"]
     # regression numbers of the seed-0 two-cell monolayer (generator + default input)
-    assert (c["n_nodes"], c["n_fa"], c["n_bonds"], c["n_cells"]) == (3066, 457, 4978, 2)
-    assert out["n_junctions"] == c["bonds"]["junction"] == 55
-    assert out["n_mda_bonds"] == 4977  # MDAnalysis merges the one doubled perinuclear pair
+    assert (c["n_nodes"], c["n_fa"], c["n_bonds"], c["n_cells"]) == (3913, 457, 6310, 2)
+    assert out["n_junctions"] == c["bonds"]["junction"] == 62
+    assert out["n_mda_bonds"] == 6309  # MDAnalysis merges the one doubled perinuclear pair
     assert out["converged"] and out["residual"] < 1e-3
     assert out["net_fa_force"] < 1e-3
-    assert out["mean_fa_force"] == pytest.approx(2.1920, abs=1e-3)
+    assert out["mean_fa_force"] == pytest.approx(2.1644, abs=1e-3)
     # the trajectory: step 0, every 2nd step, and the final state once
     n = out["n_iter"]
     assert out["steps"] == sorted(set(range(0, n, 2)) | {n})
@@ -56,8 +56,8 @@ def test_02_monolayer(tmp_path):
     # junctions start at their generated length and stretch as the cells contract
     j = out["junction_strain"]
     assert np.all(np.abs(j[0]) < 1e-5)
-    assert j[-1, 1] == pytest.approx(0.01949, abs=1e-4)  # median; Newton and LBFGS agree
-    assert (j[-1, 0], j[-1, 2]) == pytest.approx((0.00435, 0.03440), abs=1e-4)  # quartiles
+    assert j[-1, 1] == pytest.approx(0.03020, abs=1e-4)  # median; Newton and LBFGS agree
+    assert (j[-1, 0], j[-1, 2]) == pytest.approx((0.01464, 0.03712), abs=1e-4)  # quartiles
     assert np.mean(out["final_junction_strain"] > 0) > 0.9
     s = out["stretch"]
     assert np.allclose(s["ventral_sf"], 1 / 0.81, rtol=1e-6)  # FA to FA: held at r0 = r_a / a
@@ -67,7 +67,7 @@ def test_02_monolayer(tmp_path):
         assert p.is_file() and p.stat().st_size > 0
     assert out["figures"][0].stat().st_size > 100_000
     assert out["trajectory"][1].stat().st_size == 92 + 252 + 12 + out["n_frames"] * 3 * (
-        4 * 3066 + 8
+        4 * 3913 + 8
     )
 
 
@@ -82,10 +82,10 @@ def test_03_virtual_tfm(tmp_path):
         assert r["delta_eps_A"] == pytest.approx(r["delta_eps_A_direct"], abs=1.5e-3)
         assert max(r["registration_error_um"]) < 0.02
     # regression numbers of the seed-1 small cell (generator, coupling, projection)
-    assert r0["mean_fa_force"] == pytest.approx(1.6666, abs=1e-3)
-    assert r10["mean_fa_force"] == pytest.approx(2.9895, abs=1e-3)
-    assert r0["delta_eps_A_direct"] == pytest.approx(0.01109, abs=2e-4)
-    assert r10["delta_eps_A_direct"] == pytest.approx(0.02072, abs=2e-4)
+    assert r0["mean_fa_force"] == pytest.approx(1.8204, abs=1e-3)
+    assert r10["mean_fa_force"] == pytest.approx(3.3589, abs=1e-3)
+    assert r0["delta_eps_A_direct"] == pytest.approx(0.01033, abs=2e-4)
+    assert r10["delta_eps_A_direct"] == pytest.approx(0.01980, abs=2e-4)
     assert out["figure"].stat().st_size > 100_000
     from cellase.tfm.images import load_image
 
@@ -104,9 +104,9 @@ def test_04_sensitivity(tmp_path):
     assert all(r["n"] == 2 for r in rows.values())
     # regression numbers (direct Δε_A of the two small cells); stiffer cortex and
     # more activated ventral SFs both raise the contraction measure
-    assert rows["control"]["delta_eps_A_direct"] == pytest.approx(0.01084, abs=2e-4)
-    assert rows["rep1"]["relative_direct"] == pytest.approx(0.064, abs=0.01)
-    assert rows["rep4"]["relative_direct"] == pytest.approx(0.232, abs=0.02)
+    assert rows["control"]["delta_eps_A_direct"] == pytest.approx(0.00976, abs=2e-4)
+    assert rows["rep1"]["relative_direct"] == pytest.approx(0.072, abs=0.01)
+    assert rows["rep4"]["relative_direct"] == pytest.approx(0.217, abs=0.02)
     assert [r["delta_eps_A_direct"] for r in out["loaded"].rows] == [
         r["delta_eps_A_direct"] for r in out["summary"].rows
     ]

@@ -14,7 +14,11 @@ this module assembles them):
    ``n_vertices`` uniform points in a ``polygon_box`` square, accepted when all
    are convex-hull vertices and the hull area is at least ``min_cell_area``
    (and, for :func:`endothelial_cell`, when the nucleus fits; otherwise
-   redrawn).
+   redrawn). Under ``size_rule = "area"`` (the default) the accepted shape is
+   scaled about its centroid to an area drawn uniformly from
+   ``cell_area_range`` (5,000–7,500 µm²: the reference's 200–300 FAs at
+   ≈ 0.04 FA/µm², SPEC §1); ``size_rule = "box"`` keeps the literal six
+   points in the box (median ≈ 3,650 µm², 0.05–0.08 FA/µm²).
 2. **Frame**: :func:`endothelial_cell` translates everything so that the
    polygon's area centroid is the origin (the centre of the equibiaxial
    stretch of SPEC §4). An explicit ``nucleus.centre`` is given in the input
@@ -45,10 +49,10 @@ this module assembles them):
    membrane connection points left without a cortex bond are removed from the
    ring, and cortex fragments not connected to the membrane are dropped (they
    carry no FA yet).
-6. **Focal adhesions**: a count uniform in ``n_fa_range`` (SPEC: 200–300;
-   the reference's ≈ 0.04 FA/µm² is then a consequence, not an input — the
-   random hexagons here have a median area of ≈ 3,700 µm², so a density rule
-   would pin almost every cell at the lower bound), chosen among cortex
+6. **Focal adhesions**: a count uniform in ``n_fa_range`` (SPEC: 200–300,
+   drawn independently of the area: the density n_FA / area then lies in
+   [200/7,500, 300/5,000] = [0.027, 0.060] FA/µm² with its median at
+   ≈ 0.040 under the default size rule), chosen among cortex
    (non-membrane) nodes without replacement, weight ``fa_nucleus_weight``
    under the nucleus and 1 elsewhere.
 7. **Ventral SFs**: a count uniform in ``n_ventral_range``; random distinct FA

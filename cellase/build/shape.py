@@ -10,16 +10,25 @@ Lengths in µm, areas in µm², angles in degrees.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import GeometryError
 from ..materials import Parameters
-from .geometry import Ellipse, convex_hull, polygon_area, sample_in_convex_polygon
+from .geometry import (
+    Ellipse,
+    convex_hull,
+    polygon_area,
+    polygon_centroid,
+    sample_in_convex_polygon,
+)
 
 __all__ = [
     "MAX_NUCLEUS_ATTEMPTS",
     "MAX_POLYGON_ATTEMPTS",
+    "SIZE_RULES",
     "nuclear_chords",
     "place_nucleus",
     "random_polygon",
@@ -33,13 +42,22 @@ MAX_POLYGON_ATTEMPTS = 10_000
 #: small for the nucleus.
 MAX_NUCLEUS_ATTEMPTS = 50
 
+#: How a random polygon gets its size (``membrane.size_rule``): ``"area"`` scales
+#: the drawn shape to an area uniform in ``membrane.cell_area_range`` (the
+#: default: the reference's ≈ 0.04 FA/µm², SPEC §1); ``"box"`` keeps the six
+#: uniform points in the ``polygon_box`` box as drawn (the literal rule).
+SIZE_RULES = ("area", "box")
+
 
 def draw_polygon(params: Parameters, rng: np.random.Generator) -> NDArray[np.float64] | None:
     """One random polygon draw (CCW, box frame) [µm], or None if it is rejected.
 
     The single draw behind :func:`random_polygon`, for callers that add their
     own acceptance test (:func:`cellase.build.endothelial_cell` also needs the
-    nucleus to fit).
+    nucleus to fit). With ``membrane.size_rule = "area"`` an accepted shape is
+    then scaled about its area centroid to an area drawn uniformly from
+    ``membrane.cell_area_range`` (one more random number); with ``"box"`` it
+    is returned as drawn.
     """
     n = params["membrane.n_vertices"]
     pts = rng.random((n, 2)) * params["membrane.polygon_box"]
@@ -47,8 +65,13 @@ def draw_polygon(params: Parameters, rng: np.random.Generator) -> NDArray[np.flo
     if len(hull) != n:
         return None
     poly = pts[hull]
-    if polygon_area(poly) < params["membrane.min_cell_area"]:
+    area = polygon_area(poly)
+    if area < params["membrane.min_cell_area"]:
         return None
+    if params["membrane.size_rule"] == "area":
+        target = rng.uniform(*params["membrane.cell_area_range"])
+        centre = polygon_centroid(poly)
+        poly = centre + (poly - centre) * math.sqrt(target / area)
     return poly
 
 
@@ -57,13 +80,16 @@ def random_polygon(params: Parameters, rng: np.random.Generator) -> NDArray[np.f
 
     ``n_vertices`` points uniform in ``[0, polygon_box]²``, redrawn until all
     are vertices of their convex hull and the hull has area at least
-    ``min_cell_area``.
+    ``min_cell_area`` (which, under the default ``size_rule = "area"``, only
+    rejects slivers: the shape is then scaled to an area uniform in
+    ``cell_area_range``, :func:`draw_polygon`).
 
     Parameters
     ----------
     params : Parameters
         Uses ``membrane.n_vertices``, ``membrane.polygon_box``,
-        ``membrane.min_cell_area``.
+        ``membrane.min_cell_area``, ``membrane.size_rule``,
+        ``membrane.cell_area_range``.
     rng : numpy.random.Generator
 
     Returns

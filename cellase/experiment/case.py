@@ -38,7 +38,10 @@ from ..tfm.pipeline import TFMOptions, TFMResult, virtual_tfm
 from .records import CaseRecord, TableRow, case_name, case_record
 
 __all__ = [
+    "BUNWARPJ_REGISTRATION",
     "DEFAULT_SUBSTRATE",
+    "PROTOCOLS",
+    "REFERENCE_LM_ITERATIONS",
     "SUBSTRATES",
     "Case",
     "Variant",
@@ -46,7 +49,9 @@ __all__ = [
     "case_seed",
     "cov_seed",
     "execute",
+    "check_protocol",
     "make_substrate",
+    "reference_options",
     "run_case",
 ]
 
@@ -79,6 +84,65 @@ def check_method(method) -> str:
     if method not in METHODS:
         raise ParameterError(f"method = {method!r}; expected 'monolithic' or 'lm'")
     return method
+
+
+#: How a case is computed (``--protocol``): ``"exact"`` — cellase's default, the exact
+#: coupled equilibrium measured with cellase's registration and random markers;
+#: ``"reference"`` — the published procedure where it differs (:func:`reference_options`).
+PROTOCOLS = ("exact", "reference")
+#: LM iterations of the reference protocol's coupling (SPEC §6: the reference stopped at 10).
+REFERENCE_LM_ITERATIONS = 10
+#: bUnwarpJ's default weights (its plugin's dialog: divergence 0, curl 0, landmarks 0,
+#: image 1, consistency 10, stop threshold 0.01; "accurate", i.e. bidirectional, mode),
+#: in :func:`cellase.tfm.registration.register`'s terms. Its default final deformation is
+#: "fine" (4 × 4); the reference chose "very fine" (8 × 8, the ``intervals`` default).
+BUNWARPJ_REGISTRATION = {"consistency_weight": 10.0, "divergence_weight": 0.0, "curl_weight": 0.0}
+
+
+def check_protocol(protocol, method=None) -> tuple[str, str]:
+    """``(protocol, method)`` checked: the reference protocol couples with ``"lm"``.
+
+    ``method=None`` means the protocol's scheme (``"monolithic"`` for
+    ``"exact"``, ``"lm"`` for ``"reference"``).
+
+    Examples
+    --------
+    >>> check_protocol("reference")
+    ('reference', 'lm')
+    >>> check_protocol("reference", "monolithic")
+    Traceback (most recent call last):
+    ...
+    cellase.errors.ParameterError: protocol = 'reference' couples with method = 'lm' (the \
+reference's 10 LM iterations), not 'monolithic'; omit method
+    """
+    if protocol not in PROTOCOLS:
+        raise ParameterError(f"protocol = {protocol!r}; expected one of {list(PROTOCOLS)}")
+    if method is None:
+        return protocol, ("lm" if protocol == "reference" else "monolithic")
+    method = check_method(method)
+    if protocol == "reference" and method != "lm":
+        raise ParameterError(
+            f"protocol = 'reference' couples with method = 'lm' (the reference's "
+            f"{REFERENCE_LM_ITERATIONS} LM iterations), not {method!r}; omit method"
+        )
+    return protocol, method
+
+
+def reference_options(options: TFMOptions) -> TFMOptions:
+    """The reference protocol's TFM settings on top of *options*.
+
+    Markers at the nodes of a 1 µm surface mesh (``markers="mesh-nodes"``)
+    and bUnwarpJ's default weights (:data:`BUNWARPJ_REGISTRATION`: inverse
+    consistency on); registration keys set in *options* win.
+
+    Examples
+    --------
+    >>> o = reference_options(TFMOptions(registration={"curl_weight": 0.1}))
+    >>> o.markers, o.registration["consistency_weight"], o.registration["curl_weight"]
+    ('mesh-nodes', 10.0, 0.1)
+    """
+    registration = {**BUNWARPJ_REGISTRATION, **options.registration}
+    return options.replace(markers="mesh-nodes", registration=registration)
 
 
 @dataclass(frozen=True)
@@ -116,6 +180,8 @@ class Case:
         Coupling scheme.
     options : TFMOptions
         The virtual TFM settings.
+    protocol : {"exact", "reference"}
+        :data:`PROTOCOLS` (:func:`run_case`).
     """
 
     variant: Variant
@@ -127,6 +193,7 @@ class Case:
     substrate: Any = DEFAULT_SUBSTRATE
     method: str = "monolithic"
     options: TFMOptions = field(default_factory=TFMOptions)
+    protocol: str = "exact"
 
     @property
     def key(self) -> str:
@@ -189,20 +256,44 @@ def run_case(
     seed,
     method: str = "monolithic",
     options: TFMOptions | None = None,
-) -> tuple[Any, TFMResult]:
+    protocol: str = "exact",
+) -> tuple[Any, TFMResult, float]:
     """Couple one cell at one area strain and replay TFM on it.
 
-    Returns ``(coupled, tfm)``: the :class:`~cellase.CoupledResult` and the
-    :class:`~cellase.tfm.TFMResult` (its ``timings`` start with ``couple``).
+    ``protocol="exact"``: the coupled equilibrium (``method``) through
+    *options*. ``protocol="reference"``: the state after
+    :data:`REFERENCE_LM_ITERATIONS` iterations of the reference LM scheme,
+    through :func:`reference_options`; and, to show how far that lies from
+    the exact procedure, the direct Δε_A of the exact (monolithic)
+    equilibrium with the same regions and basis.
+
+    Returns ``(coupled, tfm, exact)``: the :class:`~cellase.CoupledResult`,
+    the :class:`~cellase.tfm.TFMResult` (its ``timings`` start with
+    ``couple``) and that exact direct Δε_A (NaN for ``"exact"``).
     """
     from ..coupling import couple
 
+    options = TFMOptions() if options is None else options
     t0 = time.perf_counter()
+    exact = float("nan")
+    if protocol == "reference":
+        coupled = couple(
+            cell, substrate, area_strain, method="lm", max_iter=REFERENCE_LM_ITERATIONS
+        )
+        t_couple = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        mono = couple(cell, substrate, area_strain=area_strain)
+        direct = options.replace(images=False, traction=False, direct=True)
+        exact = virtual_tfm(mono, direct, seed=seed).delta_eps_A_direct
+        t_exact = time.perf_counter() - t0
+        tfm = virtual_tfm(coupled, reference_options(options), seed=seed)
+        tfm.timings = {"couple": t_couple, "exact": t_exact, **tfm.timings}
+        return coupled, tfm, exact
     coupled = couple(cell, substrate, area_strain=area_strain, method=method)
     t_couple = time.perf_counter() - t0
     tfm = virtual_tfm(coupled, options, seed=seed)
     tfm.timings = {"couple": t_couple, **tfm.timings}
-    return coupled, tfm
+    return coupled, tfm, exact
 
 
 def execute(case: Case) -> CaseRecord:
@@ -228,13 +319,14 @@ def _execute(case: Case) -> CaseRecord:
     cell = endothelial_cell(params=params, seed=case.cell_seed)
     apply_cov(cell, case.variant.cov, cov_seed(case))
     t_gen = time.perf_counter() - t0
-    coupled, tfm = run_case(
+    coupled, tfm, exact = run_case(
         cell,
         case.area_strain,
         make_substrate(case.substrate),
         seed=case_seed(case),
         method=case.method,
         options=case.options,
+        protocol=case.protocol,
     )
     tfm.timings = {"generation": t_gen, **tfm.timings}
     info = summary(cell)
@@ -255,5 +347,6 @@ def _execute(case: Case) -> CaseRecord:
         delta_eps_A_direct=tfm.delta_eps_A_direct,
         wall_time=float(sum(tfm.timings.values())),
         variant=case.variant.name,
+        delta_eps_A_exact=exact,
     )
     return case_record(coupled, tfm, row, built=cell, pid=os.getpid())

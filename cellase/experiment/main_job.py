@@ -31,11 +31,11 @@ from pathlib import Path
 
 from ..checks import check_area_strains, check_count
 from ..tfm.pipeline import DEFAULT_MARKER_SETS, TFMOptions
-from .case import Case, Variant, check_method, make_substrate
+from .case import Case, Variant, check_protocol, make_substrate
 from .executor import interrupted, progress_bar, run_cases
 from .records import CaseRecord
 from .store import ResultsStore, read, settings_key
-from .tables import TFMTable
+from .tables import TFMTable, columns_for
 
 __all__ = ["load", "run"]
 
@@ -64,7 +64,8 @@ def run(
     direct: bool = True,
     traction: bool = True,
     marker_sets: int = DEFAULT_MARKER_SETS,
-    method: str = "monolithic",
+    method: str | None = None,
+    protocol: str = "exact",
     overrides: dict | None = None,
     tfm_options: Mapping | TFMOptions | None = None,
     figures: bool | str | os.PathLike = True,
@@ -97,8 +98,16 @@ def run(
         markers, images, registration and traction recovery).
     marker_sets : int
         Independent marker sets per case (3).
-    method : {"monolithic", "lm"}
-        Coupling scheme (:func:`cellase.couple`).
+    method : {"monolithic", "lm"}, optional
+        Coupling scheme (:func:`cellase.couple`; default the protocol's:
+        monolithic for ``"exact"``, lm for ``"reference"``).
+    protocol : {"exact", "reference"}
+        ``"exact"`` (default): the exact equilibrium through cellase's
+        analysis. ``"reference"``: the published procedure where it differs —
+        the state after the reference's 10 LM iterations, markers at the
+        nodes of a 1 µm surface mesh, bUnwarpJ's default weights (inverse
+        consistency on) — with the direct Δε_A of the exact equilibrium
+        beside it in the table (:func:`cellase.experiment.case.run_case`).
     overrides : dict, optional
         Parameter overrides of the input (as ``--set``).
     tfm_options : mapping or TFMOptions, optional
@@ -130,7 +139,7 @@ def run(
     cells = check_count(cells, "cells", 1)
     seed = check_count(seed, "seed", 0)
     eps_list = list(check_area_strains(area_strains))
-    method = check_method(method)
+    protocol, method = check_protocol(protocol, method)
     if workers is not None:
         check_count(workers, "workers", 1)
     model = make_substrate(substrate)
@@ -147,6 +156,7 @@ def run(
         "substrate": repr(model),
         "area_strains": eps_list,
         "method": method,
+        "protocol": protocol,
         "tfm": options.to_dict(),
     }
     path = None if out is None else Path(os.fspath(out))
@@ -161,7 +171,7 @@ def run(
     say(f"cellase tfm: {params.source}, {cells} cell(s), seed {seed}, substrate {model!r}")
     variant = Variant("main", dict(overrides or {}))
     cases = [
-        Case(variant, i, seed + i, eps, seed, input, model, method, options)
+        Case(variant, i, seed + i, eps, seed, input, model, method, options, protocol)
         for i in range(cells)
         for eps in eps_list
     ]
@@ -175,11 +185,12 @@ def run(
     todo = [c for c in cases if (c.cell, c.area_strain) not in rows]
     bar = progress_bar(len(cases), 0, "case", "cellase tfm", progress)
     write = bar.write if bar is not None else say
+    cols = columns_for(settings)
     if verbose:
-        write(TFMTable.header())
+        write(TFMTable.header(cols))
     for key in sorted(rows):
         if verbose:
-            write(TFMTable.format_row(rows[key]))
+            write(TFMTable.format_row(rows[key], cols))
         if bar is not None:
             bar.update(1)
 
@@ -188,7 +199,7 @@ def run(
             store.write(rec)
         rows[(rec.row.cell, rec.row.area_strain)] = rec.row
         if verbose:
-            write(TFMTable.format_row(rec.row))
+            write(TFMTable.format_row(rec.row, cols))
         if bar is not None:
             bar.update(1)
 

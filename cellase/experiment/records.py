@@ -19,6 +19,7 @@ Examples
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
@@ -27,7 +28,7 @@ import numpy as np
 from ase import Atoms
 from numpy.typing import NDArray
 
-__all__ = ["SCALARS", "CaseRecord", "TableRow", "case_name", "case_record"]
+__all__ = ["LATER_SCALARS", "SCALARS", "CaseRecord", "TableRow", "case_name", "case_record"]
 
 #: Scalar datasets of a case group (the table's numeric measures).
 SCALARS = (
@@ -38,7 +39,10 @@ SCALARS = (
     "delta_eps_A",
     "delta_eps_A_spread",
     "delta_eps_A_direct",
+    "delta_eps_A_exact",
 )
+#: Scalars added after ``format_version = 2`` was first written: read as NaN where absent.
+LATER_SCALARS = ("delta_eps_A_exact",)
 
 
 def case_name(area_strain: float) -> str:
@@ -58,7 +62,9 @@ class TableRow:
 
     Fields are read as attributes or, like a mapping, as ``row["R_cell"]``.
     Units: forces [nN], energies and moments [nN·µm], ``wall_time`` [s].
-    Measures a stage did not compute are NaN.
+    Measures a stage did not compute are NaN. ``delta_eps_A_exact``: the
+    reference protocol's comparison, the direct Δε_A of the exact
+    equilibrium (:func:`cellase.experiment.case.run_case`).
     """
 
     cell: int
@@ -76,6 +82,7 @@ class TableRow:
     delta_eps_A_direct: float
     wall_time: float
     variant: str = "main"
+    delta_eps_A_exact: float = math.nan
 
     def __getitem__(self, key: str) -> Any:
         if key not in self.keys():

@@ -23,6 +23,8 @@ Layout (``format_version = 2``)
           delta_eps_A_sets      (k,) one per marker set
           delta_eps_A_spread    max − min over the sets
           delta_eps_A_direct    Δε_A of the projected exact field
+          delta_eps_A_exact     reference protocol: direct Δε_A of the exact equilibrium
+                                (NaN otherwise; absent, read as NaN, in older files)
           R_cell                FA force balance residual [nN]
           mean_fa_force         [nN]
           strain_energy         [nN·µm]; contractile_moment [nN·µm]
@@ -79,6 +81,7 @@ from __future__ import annotations
 import datetime
 import json
 import logging
+import math
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -90,7 +93,7 @@ import h5py
 from ..errors import FileFormatError, ParameterError
 from ..io.integrity import LIBVER, READ_ERRORS, read_errors, seal, verify
 from ..version import __version__
-from .records import SCALARS, CaseRecord, TableRow, case_name
+from .records import LATER_SCALARS, SCALARS, CaseRecord, TableRow, case_name
 
 __all__ = [
     "FORMATS",
@@ -194,7 +197,10 @@ def row_from_group(g: h5py.Group, variant: str = "main") -> TableRow:
         n_sf=int(g.attrs["n_sf"]),
         area_strain=float(g.attrs["area_strain"]),
         converged=bool(g.attrs["converged"]),
-        **{key: float(g[key][()]) for key in SCALARS},
+        **{
+            key: float(g[key][()]) if key in g or key not in LATER_SCALARS else math.nan
+            for key in SCALARS
+        },
         wall_time=float(sum(json.loads(g.attrs["timings"]).values())),
         variant=variant,
     )

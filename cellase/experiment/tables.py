@@ -17,7 +17,23 @@ import numpy as np
 
 from .records import TableRow
 
-__all__ = ["COLUMNS", "StudySummary", "TFMTable", "format_mean_sem", "format_number", "mean_sem"]
+__all__ = [
+    "COLUMNS",
+    "CONFIDENCE",
+    "EXACT_COLUMN",
+    "columns_for",
+    "PairedChange",
+    "StudySummary",
+    "TFMTable",
+    "format_change",
+    "format_mean_sem",
+    "format_number",
+    "mean_sem",
+    "paired_change",
+]
+
+#: Two-sided confidence level of a study variant's change against its control.
+CONFIDENCE = 0.95
 
 #: Columns of the per-case table: (key, header, format).
 COLUMNS = (
@@ -31,6 +47,15 @@ COLUMNS = (
     ("delta_eps_A_spread", "spread", "{:>7.4f}"),
     ("delta_eps_A_direct", "Δε_A direct", "{:>11.4f}"),
 )
+#: The reference protocol's extra column: the direct Δε_A of the exact equilibrium.
+EXACT_COLUMN = ("delta_eps_A_exact", "Δε_A exact", "{:>10.4f}")
+
+
+def columns_for(settings) -> tuple:
+    """The per-case table's columns for a job's settings (the reference protocol adds one)."""
+    if (settings or {}).get("protocol") == "reference":
+        return (*COLUMNS, EXACT_COLUMN)
+    return COLUMNS
 
 
 def format_number(x: float, spec: str) -> str:
@@ -55,6 +80,25 @@ def format_mean_sem(row, key: str, spec: str = ".4f") -> str:
     return f"{format_number(row[key], spec)} ± {format_number(row[key + '_sem'], spec)}"
 
 
+def format_change(row, key: str) -> str:
+    """``"+5.0% [+2.5, +7.5]"``: a change and its interval (``key``, ``_low``, ``_high``).
+
+    A change whose interval excludes 0 is marked with ``*``.
+
+    Examples
+    --------
+    >>> format_change({"r": 0.05, "r_low": 0.025, "r_high": 0.075}, "r")
+    '+5.0% [+2.5, +7.5]*'
+    >>> format_change({"r": 0.0, "r_low": float("nan"), "r_high": float("nan")}, "r")
+    '+0.0%'
+    """
+    x, lo, hi = row[key], row.get(key + "_low", math.nan), row.get(key + "_high", math.nan)
+    text = format_number(x, "+.1%")
+    if np.isfinite(lo) and np.isfinite(hi):
+        text += f" [{100 * lo:+.1f}, {100 * hi:+.1f}]" + ("*" if lo > 0 or hi < 0 else "")
+    return text
+
+
 def mean_sem(values) -> tuple[float, float]:
     """Mean and standard error of the mean of the finite values (NaN where undefined).
 
@@ -68,6 +112,82 @@ def mean_sem(values) -> tuple[float, float]:
     mean = float(v.mean()) if v.size else math.nan
     sem = float(v.std(ddof=1) / math.sqrt(v.size)) if v.size > 1 else math.nan
     return mean, sem
+
+
+@dataclass(frozen=True)
+class PairedChange:
+    """A variant's change against the control, paired by cell (same network, same markers).
+
+    Attributes
+    ----------
+    n : int
+        Cells with a finite value in both.
+    relative : float
+        Mean of the differences over the control's mean (a fraction).
+    low, high : float
+        The :data:`CONFIDENCE` interval of ``relative`` (Student t on the
+        per-cell differences; NaN with fewer than 2 cells).
+    sd : float
+        Standard deviation of the per-cell differences over the control's
+        mean (what a larger study would see).
+    """
+
+    n: int
+    relative: float
+    low: float
+    high: float
+    sd: float
+
+    @property
+    def resolved(self) -> bool:
+        """Whether the interval excludes 0 (the effect is resolved at :data:`CONFIDENCE`)."""
+        return bool(self.low > 0.0 or self.high < 0.0)
+
+    def cells_to_resolve(self, effect: float = 0.05) -> int:
+        """Cells whose paired interval has half-width ≤ *effect* (fraction of the control).
+
+        The smallest n with ``t(n − 1) · sd / √n ≤ effect`` at this study's
+        spread of the per-cell differences (at least 2).
+        """
+        from scipy import stats
+
+        if not (np.isfinite(self.sd) and effect > 0):
+            return -1
+        n = 2
+        q = 0.5 + CONFIDENCE / 2
+        while stats.t.ppf(q, n - 1) * self.sd / math.sqrt(n) > effect and n < 100_000:
+            n += 1
+        return n
+
+
+def paired_change(variant, control) -> PairedChange:
+    """The paired change of *variant* against *control* (arrays over the same cells).
+
+    Examples
+    --------
+    >>> c = paired_change([1.10, 2.12, 3.08], [1.0, 2.0, 3.0])   # +0.10 ± 0.02 per cell
+    >>> round(c.relative, 6), round(c.sd, 6), c.resolved        # +5 % of the control's mean 2
+    (0.05, 0.01, True)
+    >>> round(c.low, 4), round(c.high, 4), c.cells_to_resolve(0.01)
+    (0.0252, 0.0748, 7)
+    """
+    from scipy import stats
+
+    v, c = np.asarray(variant, dtype=float), np.asarray(control, dtype=float)
+    if v.shape != c.shape:
+        raise ValueError(f"variant has {v.shape} values, control {c.shape}: pair them by cell")
+    ok = np.isfinite(v) & np.isfinite(c)
+    d, base = v[ok] - c[ok], c[ok]
+    n = int(d.size)
+    if n == 0 or not base.mean():
+        return PairedChange(n, math.nan, math.nan, math.nan, math.nan)
+    scale = float(base.mean())
+    rel = float(d.mean()) / scale
+    if n < 2:
+        return PairedChange(n, rel, math.nan, math.nan, math.nan)
+    sd = float(d.std(ddof=1)) / abs(scale)
+    half = float(stats.t.ppf(0.5 + CONFIDENCE / 2, n - 1)) * sd / math.sqrt(n)
+    return PairedChange(n, rel, rel - half, rel + half, sd)
 
 
 @dataclass
@@ -100,7 +220,15 @@ class TFMTable:
     def means(self) -> dict[float, dict[str, float]]:
         """Per load case: mean and standard error of Δε_A (images, direct) and the rest."""
         out = {}
-        keys = ("R_cell", "mean_fa_force", "delta_eps_A", "delta_eps_A_direct", "n_fa", "n_sf")
+        keys = (
+            "R_cell",
+            "mean_fa_force",
+            "delta_eps_A",
+            "delta_eps_A_direct",
+            "delta_eps_A_exact",
+            "n_fa",
+            "n_sf",
+        )
         for eps in self.area_strains:
             m = {}
             for key in keys:
@@ -108,24 +236,31 @@ class TFMTable:
             out[eps] = m
         return out
 
-    @staticmethod
-    def header() -> str:
-        """The table's header line."""
-        widths = [len(fmt.format(0 if "d" in fmt else 0.0)) for _, _, fmt in COLUMNS]
-        return "  ".join(f"{h:>{w}}" for (_, h, _), w in zip(COLUMNS, widths, strict=True))
+    @property
+    def columns(self) -> tuple:
+        """This table's columns (:func:`columns_for` its settings)."""
+        return columns_for(self.settings)
 
     @staticmethod
-    def format_row(row: TableRow) -> str:
+    def header(columns: tuple = COLUMNS) -> str:
+        """The table's header line."""
+        widths = [len(fmt.format(0 if "d" in fmt else 0.0)) for _, _, fmt in columns]
+        return "  ".join(f"{h:>{w}}" for (_, h, _), w in zip(columns, widths, strict=True))
+
+    @staticmethod
+    def format_row(row: TableRow, columns: tuple = COLUMNS) -> str:
         """One formatted table line."""
         cells = []
-        for key, _, fmt in COLUMNS:
+        for key, _, fmt in columns:
             v = row[key]
             if "d" in fmt:
                 cells.append(fmt.format(int(v)))
             else:
                 width = len(fmt.format(0.0))
                 cells.append(fmt.format(v) if np.isfinite(v) else f"{'–':>{width}}")
-        return "  ".join(cells) + ("" if row.converged else "  [NOT CONVERGED]")
+        # the reference protocol stops short by design (10 LM iterations): R_cell shows how far
+        flag = not row.converged and EXACT_COLUMN not in columns
+        return "  ".join(cells) + ("  [NOT CONVERGED]" if flag else "")
 
     def summary_lines(self) -> list[str]:
         """The lines of the means per load case (printed below the rows)."""
@@ -136,17 +271,41 @@ class TFMTable:
                 f"mean ε_A = {eps:g}: R_cell {num(m['R_cell'], '.2e')} nN, FA force "
                 f"{num(m['mean_fa_force'], '.3f')} nN, Δε_A images "
                 f"{format_mean_sem(m, 'delta_eps_A')}, direct "
-                f"{format_mean_sem(m, 'delta_eps_A_direct')} (± SEM, n = "
-                f"{len(self.column('cell', eps))})"
+                f"{format_mean_sem(m, 'delta_eps_A_direct')}"
+                + (
+                    f", exact (direct) {format_mean_sem(m, 'delta_eps_A_exact')}"
+                    if np.isfinite(m["delta_eps_A_exact"])
+                    else ""
+                )
+                + f" (± SEM, n = {len(self.column('cell', eps))})"
             )
         return lines
 
     def __str__(self) -> str:
-        lines = [self.header()] + [self.format_row(r) for r in self.rows]
+        cols = self.columns
+        lines = [self.header(cols)] + [self.format_row(r, cols) for r in self.rows]
         return "\n".join(lines + self.summary_lines())
 
     def __repr__(self) -> str:
         return f"TFMTable({len(self.rows)} rows, load cases {self.area_strains})"
+
+
+#: The measures a study summary compares with its control: (key, name of the change).
+STUDY_MEASURES = (("delta_eps_A", "relative"), ("delta_eps_A_direct", "relative_direct"))
+
+
+def _paired(runs, key: str, variant: str, control: str, eps: float) -> PairedChange:
+    """The paired change of one measure of *variant* against *control* at one load case."""
+    if variant == control:
+        return PairedChange(0, 0.0, math.nan, math.nan, math.nan)
+    by_cell = {}
+    for r in runs:
+        if r["area_strain"] == eps and r["variant"] in (variant, control):
+            by_cell.setdefault(r["cell"], {})[r["variant"]] = r[key]
+    cells = sorted(by_cell)
+    v = [by_cell[c].get(variant, math.nan) for c in cells]
+    c = [by_cell[c].get(control, math.nan) for c in cells]
+    return paired_change(v, c)
 
 
 @dataclass
@@ -156,7 +315,10 @@ class StudySummary:
     ``rows`` holds one dict per (variant, load case) with ``n``,
     ``delta_eps_A`` / ``_sem``, ``delta_eps_A_direct`` / ``_sem``,
     ``mean_fa_force`` / ``_sem``, ``relative`` and ``relative_direct``
-    (change of the mean to the control's, as a fraction); ``runs`` the
+    (change of the mean to the control's, as a fraction) with, for each,
+    ``_low`` / ``_high`` (its :data:`CONFIDENCE` interval paired by cell,
+    :func:`paired_change`), ``_sd`` (the spread of the per-cell changes) and
+    ``_resolved`` (the interval excludes 0); ``runs`` the
     per-run :class:`TableRow`\\ s; ``stage_seconds`` the mean wall time per
     stage; ``n_executed`` / ``n_reused`` the runs :func:`cellase.study.run`
     computed in this call and those it found finished in the file.
@@ -195,11 +357,11 @@ class StudySummary:
         ctrl = {r["area_strain"]: r for r in rows if r["variant"] == control}
         for row in rows:
             c = ctrl.get(row["area_strain"])
-            for key, rel in (
-                ("delta_eps_A", "relative"),
-                ("delta_eps_A_direct", "relative_direct"),
-            ):
+            for key, rel in STUDY_MEASURES:
                 row[rel] = row[key] / c[key] - 1.0 if c and c[key] else math.nan
+                pc = _paired(runs, key, row["variant"], control, row["area_strain"])
+                row[rel + "_low"], row[rel + "_high"] = pc.low, pc.high
+                row[rel + "_sd"], row[rel + "_resolved"] = pc.sd, pc.resolved
         stages: dict[str, list[float]] = {}
         for t in timings or []:
             for k, s in t.items():
@@ -208,21 +370,61 @@ class StudySummary:
         return cls(rows, runs, control, stage_seconds, None if path is None else str(path))
 
     def table(self) -> str:
-        """The summary as a Markdown table."""
+        """The summary as a Markdown table (changes with their paired 95 % interval)."""
         num = format_number
         lines = [
-            "| variant | ε_A | n | Δε_A images (mean ± SEM) | change | Δε_A direct (mean ± SEM) "
-            "| change | FA force [nN] |",
+            "| variant | ε_A | n | Δε_A images (mean ± SEM) | change [95 % CI] "
+            "| Δε_A direct (mean ± SEM) | change [95 % CI] | FA force [nN] |",
             "|---|---|---|---|---|---|---|---|",
         ]
         for r in self.rows:
             lines.append(
                 f"| {r['variant']} | {r['area_strain']:g} | {r['n']} | "
-                f"{format_mean_sem(r, 'delta_eps_A')} | {num(r['relative'], '+.1%')} | "
+                f"{format_mean_sem(r, 'delta_eps_A')} | {format_change(r, 'relative')} | "
                 f"{format_mean_sem(r, 'delta_eps_A_direct')} | "
-                f"{num(r['relative_direct'], '+.1%')} | {num(r['mean_fa_force'], '.3f')} |"
+                f"{format_change(r, 'relative_direct')} | {num(r['mean_fa_force'], '.3f')} |"
             )
+        lines.append("")
+        lines.append(self.resolution_note())
         return "\n".join(lines)
+
+    def resolution_note(self, effect: float = 0.05) -> str:
+        """What the intervals mean, and how many cells would resolve a change of *effect*."""
+        n_cells = max((r["n"] for r in self.rows), default=0)
+        need = {k: self.cells_to_resolve(effect, k) for k, _ in STUDY_MEASURES}
+        text = (
+            f"Changes against {self.control!r}, paired by cell, with their "
+            f"{CONFIDENCE:.0%} interval (Student t over the cells); * the interval excludes 0."
+        )
+        if n_cells > 1 and need["delta_eps_A"] > 0:
+            text += (
+                f" At the spread of the per-cell changes seen here, ±{effect:.0%} needs "
+                f"{need['delta_eps_A']} cells (images; direct {need['delta_eps_A_direct']}) "
+                f"per variant; this study has {n_cells}."
+            )
+        elif n_cells > 1 and need["delta_eps_A_direct"] > 0:
+            text += (
+                f" At the spread of the per-cell changes seen here, ±{effect:.0%} needs "
+                f"{need['delta_eps_A_direct']} cells (direct) per variant; this study has "
+                f"{n_cells}."
+            )
+        return text
+
+    def cells_to_resolve(self, effect: float = 0.05, key: str = "delta_eps_A") -> int:
+        """Cells per variant for every paired interval of *key* to be ≤ ±*effect* wide.
+
+        The largest :meth:`PairedChange.cells_to_resolve` over the variants and
+        load cases, at the spread of the per-cell changes seen in this study.
+        """
+        rel = dict(STUDY_MEASURES)[key]
+        need = [
+            PairedChange(
+                r["n"], r[rel], r[rel + "_low"], r[rel + "_high"], r[rel + "_sd"]
+            ).cells_to_resolve(effect)
+            for r in self.rows
+            if r["variant"] != self.control
+        ]
+        return max(need, default=-1)
 
     def __str__(self) -> str:
         return self.table()

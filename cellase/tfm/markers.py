@@ -49,12 +49,22 @@ from numpy.typing import ArrayLike, NDArray
 from ..checks import check_positive, check_seed
 from ..errors import ParameterError
 
-__all__ = ["DEFAULT_DENSITY", "PIXEL_UM", "FieldOfView", "random_markers"]
+__all__ = [
+    "DEFAULT_DENSITY",
+    "MESH_SPACING_UM",
+    "PIXEL_UM",
+    "FieldOfView",
+    "random_markers",
+    "snap_to_mesh",
+]
 
 #: Pixel size of the images [µm/px] (SPEC §7).
 PIXEL_UM = 0.229
 #: Default marker density [markers/µm²] (module docstring: the source of the number).
 DEFAULT_DENSITY = 0.25
+#: Node spacing of the surface mesh that :func:`snap_to_mesh` snaps markers to [µm]: the
+#: reference model's substrate was graded to about 1 µm at the surface (SPEC §5).
+MESH_SPACING_UM = 1.0
 
 
 @dataclass(frozen=True)
@@ -214,3 +224,39 @@ def random_markers(
         )
     rng = np.random.default_rng(check_seed(seed))
     return rng.uniform((x0, y0), (x1, y1), size=(n, 2))
+
+
+def snap_to_mesh(
+    points_um: ArrayLike, spacing_um: float = MESH_SPACING_UM, origin_um=(0.0, 0.0)
+) -> NDArray[np.float64]:
+    """Move markers to the nearest node of a square surface mesh, as the reference did.
+
+    The reference model placed its markers at surface nodes of the substrate
+    mesh (SPEC §7). Each point moves to the nearest node of the square grid
+    ``origin + spacing · (i, j)``; points that land on the same node become
+    one marker (the first one's place in the order is kept).
+
+    Parameters
+    ----------
+    points_um : (n, 2) array_like
+        Marker positions [µm] (e.g. from :func:`random_markers`).
+    spacing_um : float
+        Node spacing [µm] (default :data:`MESH_SPACING_UM`).
+    origin_um : (2,) array_like
+        A node of the mesh [µm] (default the origin of the cell's frame).
+
+    Returns
+    -------
+    (m, 2) float array, m ≤ n, of distinct node positions [µm].
+
+    Examples
+    --------
+    >>> snap_to_mesh([[0.2, 0.9], [2.6, -0.4], [0.1, 1.2]]).tolist()
+    [[0.0, 1.0], [3.0, 0.0]]
+    """
+    pts = np.asarray(points_um, dtype=float).reshape(-1, 2)
+    h = check_positive(spacing_um, "spacing_um", "µm")
+    o = np.asarray(origin_um, dtype=float).reshape(2)
+    ij = np.rint((pts - o) / h).astype(np.int64)
+    _, first = np.unique(ij, axis=0, return_index=True)
+    return o + ij[np.sort(first)] * h

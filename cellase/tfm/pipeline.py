@@ -58,9 +58,16 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..checks import check_count, check_flag, check_seed
+from ..checks import check_count, check_flag, check_positive, check_seed
 from ..errors import GeometryError, ParameterError
-from .markers import DEFAULT_DENSITY, PIXEL_UM, FieldOfView, random_markers
+from .markers import (
+    DEFAULT_DENSITY,
+    MESH_SPACING_UM,
+    PIXEL_UM,
+    FieldOfView,
+    random_markers,
+    snap_to_mesh,
+)
 from .strain import (
     AreaStrainMeasure,
     Regions,
@@ -86,6 +93,9 @@ DEFAULT_INTERVALS = 8
 TRACTION_BUFFER_UM = 5.0
 #: Independent marker sets per load case (the reference used 3).
 DEFAULT_MARKER_SETS = 3
+#: Where markers are (``TFMOptions.markers``): uniformly random (default), or random and then
+#: snapped to the nodes of a square surface mesh (the reference model, SPEC §7).
+MARKER_PLACEMENTS = ("random", "mesh-nodes")
 
 
 @dataclass(frozen=True)
@@ -109,8 +119,8 @@ class TFMOptions:
     ...
     cellase.errors.ParameterError: unknown virtual TFM option(s) ['marker_set']; valid: \
 ['density', 'diameter_px', 'direct', 'direct_stride', 'fttc', 'images', 'include_prestretch', \
-'intervals', 'keep_images', 'margin_um', 'marker_sets', 'noise', 'pixel_um', 'registration', \
-'traction', 'vicinity_scale']
+'intervals', 'keep_images', 'margin_um', 'marker_sets', 'markers', 'mesh_spacing_um', 'noise', \
+'pixel_um', 'registration', 'traction', 'vicinity_scale']
     """
 
     images: bool = True
@@ -118,6 +128,8 @@ class TFMOptions:
     traction: bool = True
     marker_sets: int = DEFAULT_MARKER_SETS
     density: float = DEFAULT_DENSITY
+    markers: str = "random"
+    mesh_spacing_um: float = MESH_SPACING_UM
     diameter_px: float = 9.0
     noise: float = 0.0
     pixel_um: float = PIXEL_UM
@@ -138,6 +150,11 @@ class TFMOptions:
             raise ParameterError("images=False and direct=False: nothing to measure")
         for name in ("marker_sets", "intervals", "direct_stride"):
             put(self, name, check_count(getattr(self, name), name, 1))
+        if self.markers not in MARKER_PLACEMENTS:
+            raise ParameterError(
+                f"markers = {self.markers!r}; expected one of {list(MARKER_PLACEMENTS)}"
+            )
+        put(self, "mesh_spacing_um", check_positive(self.mesh_spacing_um, "mesh_spacing_um", "µm"))
         noise = self.noise
         if isinstance(noise, bool) or not (
             isinstance(noise, int | float) and math.isfinite(noise) and noise >= 0
@@ -328,6 +345,13 @@ def virtual_tfm(
         Independent marker sets (default 3).
     density : float
         Markers per µm² (:data:`cellase.tfm.markers.DEFAULT_DENSITY`).
+    markers : {"random", "mesh-nodes"}
+        Uniformly random markers (default), or the reference's: random and then
+        snapped to the nodes of a square surface mesh of ``mesh_spacing_um``
+        (:func:`cellase.tfm.markers.snap_to_mesh`; coinciding markers merge, so
+        the density drops by ~12 % at 0.25 /µm² on a 1 µm mesh).
+    mesh_spacing_um : float
+        Node spacing of that mesh [µm] (1.0, the reference's surface element size).
     diameter_px : float
         1/e² diameter of a marker spot [px] (σ = diameter / 4).
     noise : float
@@ -427,6 +451,8 @@ def virtual_tfm(
             t0 = time.perf_counter()
             rng = np.random.default_rng(child)
             x = random_markers(bounds, density, rng)
+            if opts.markers == "mesh-nodes":
+                x = snap_to_mesh(x, opts.mesh_spacing_um)
             xd = x + field_um(x)
             ref = render_spots(fov.to_pixels(x), fov.shape, diameter_px)
             dfm = render_spots(fov.to_pixels(xd), fov.shape, diameter_px)
