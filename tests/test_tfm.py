@@ -304,10 +304,14 @@ def test_damaged_results_file_keeps_its_intact_cases(small_run, tmp_path):
         assert f["cell_000/area_strain_0"].attrs["finished"] == kept
         assert f["cell_000/area_strain_0.1"].attrs["finished"] != damaged  # recomputed
         assert np.array_equal(f["cell_000/area_strain_0.1/maps/strain_images"][()], strain)
-    assert [r.as_dict() for r in again.rows] == [
-        {**r.as_dict(), "wall_time": a.wall_time}
-        for r, a in zip(table.rows, again.rows, strict=True)
-    ]
+    # (assert_equal: NaN measures, e.g. the reference protocol's column, compare equal)
+    np.testing.assert_equal(
+        [r.as_dict() for r in again.rows],
+        [
+            {**r.as_dict(), "wall_time": a.wall_time}
+            for r, a in zip(table.rows, again.rows, strict=True)
+        ],
+    )
 
 
 def test_unfinished_cell_network_is_redone(small_run, tmp_path):
@@ -352,7 +356,9 @@ def test_results_file_fuzz(small_run, tmp_path):
         except FileFormatError:
             errors += 1
             continue
-        assert [r.as_dict() for r in back.rows] == [r.as_dict() for r in table.rows], k
+        np.testing.assert_equal(
+            [r.as_dict() for r in back.rows], [r.as_dict() for r in table.rows], err_msg=str(k)
+        )
     assert errors >= 10
 
 

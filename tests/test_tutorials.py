@@ -78,14 +78,18 @@ def test_03_virtual_tfm(tmp_path):
     r0, r10 = out["results"][0.0], out["results"][0.1]
     for r in (r0, r10):
         assert r["R_cell"] < 1e-6
-        # the image pipeline reproduces the directly projected field's measure
-        assert r["delta_eps_A"] == pytest.approx(r["delta_eps_A_direct"], abs=1.5e-3)
+        # the image pipeline reproduces the directly projected field's measure: the robust
+        # measure closely, the 4-bin rule (its bins between min and max) less so
+        assert r["delta_eps_A_robust"] == pytest.approx(r["delta_eps_A_robust_direct"], abs=1.2e-3)
+        assert r["delta_eps_A"] == pytest.approx(r["delta_eps_A_direct"], abs=2.5e-3)
         assert max(r["registration_error_um"]) < 0.02
     # regression numbers of the seed-1 small cell (generator, coupling, projection)
     assert r0["mean_fa_force"] == pytest.approx(1.8204, abs=1e-3)
     assert r10["mean_fa_force"] == pytest.approx(3.3589, abs=1e-3)
     assert r0["delta_eps_A_direct"] == pytest.approx(0.01033, abs=2e-4)
     assert r10["delta_eps_A_direct"] == pytest.approx(0.01980, abs=2e-4)
+    assert r0["delta_eps_A_robust_direct"] == pytest.approx(0.00921, abs=2e-4)
+    assert r10["delta_eps_A_robust_direct"] == pytest.approx(0.01853, abs=2e-4)
     assert out["figure"].stat().st_size > 100_000
     from cellase.tfm.images import load_image
 

@@ -72,6 +72,8 @@ def main(
             "delta_eps_A": tfm.delta_eps_A,
             "delta_eps_A_sets": tfm.delta_eps_A_sets,
             "delta_eps_A_direct": tfm.delta_eps_A_direct,
+            "delta_eps_A_robust": tfm.delta_eps_A_robust,
+            "delta_eps_A_robust_direct": tfm.delta_eps_A_robust_direct,
             "registration_error_um": tfm.registration_error_um,
             "traction": tfm.traction.as_dict(),
             "timings": tfm.timings,
@@ -80,7 +82,8 @@ def main(
             f"{eps:4.0%}: R_cell {coupled.R_cell:.1e} nN, mean FA force "
             f"{coupled.mean_fa_force:.3f} nN; Δε_A images {tfm.delta_eps_A:.4f} "
             f"(sets {np.round(tfm.delta_eps_A_sets, 4).tolist()}), direct "
-            f"{tfm.delta_eps_A_direct:.4f}"
+            f"{tfm.delta_eps_A_direct:.4f}; robust measure: images "
+            f"{tfm.delta_eps_A_robust:.4f}, direct {tfm.delta_eps_A_robust_direct:.4f}"
         )
         t = tfm.traction
         print(

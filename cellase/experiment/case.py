@@ -348,5 +348,7 @@ def _execute(case: Case) -> CaseRecord:
         wall_time=float(sum(tfm.timings.values())),
         variant=case.variant.name,
         delta_eps_A_exact=exact,
+        delta_eps_A_robust=tfm.delta_eps_A_robust,
+        delta_eps_A_robust_direct=tfm.delta_eps_A_robust_direct,
     )
     return case_record(coupled, tfm, row, built=cell, pid=os.getpid())

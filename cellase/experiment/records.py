@@ -40,9 +40,11 @@ SCALARS = (
     "delta_eps_A_spread",
     "delta_eps_A_direct",
     "delta_eps_A_exact",
+    "delta_eps_A_robust",
+    "delta_eps_A_robust_direct",
 )
 #: Scalars added after ``format_version = 2`` was first written: read as NaN where absent.
-LATER_SCALARS = ("delta_eps_A_exact",)
+LATER_SCALARS = ("delta_eps_A_exact", "delta_eps_A_robust", "delta_eps_A_robust_direct")
 
 
 def case_name(area_strain: float) -> str:
@@ -65,6 +67,9 @@ class TableRow:
     Measures a stage did not compute are NaN. ``delta_eps_A_exact``: the
     reference protocol's comparison, the direct Δε_A of the exact
     equilibrium (:func:`cellase.experiment.case.run_case`).
+    ``delta_eps_A_robust`` / ``_robust_direct``: the robust contraction
+    measure (:attr:`cellase.tfm.TFMResult.delta_eps_A_robust`) from the images
+    and from the direct projection.
     """
 
     cell: int
@@ -83,6 +88,8 @@ class TableRow:
     wall_time: float
     variant: str = "main"
     delta_eps_A_exact: float = math.nan
+    delta_eps_A_robust: float = math.nan
+    delta_eps_A_robust_direct: float = math.nan
 
     def __getitem__(self, key: str) -> Any:
         if key not in self.keys():

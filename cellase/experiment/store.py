@@ -24,7 +24,10 @@ Layout (``format_version = 2``)
           delta_eps_A_spread    max − min over the sets
           delta_eps_A_direct    Δε_A of the projected exact field
           delta_eps_A_exact     reference protocol: direct Δε_A of the exact equilibrium
-                                (NaN otherwise; absent, read as NaN, in older files)
+                                (NaN otherwise)
+          delta_eps_A_robust    the robust measure from the images (mean over the sets);
+                                delta_eps_A_robust_direct: of the projected exact field
+                                (these three are absent, read as NaN, in older files)
           R_cell                FA force balance residual [nN]
           mean_fa_force         [nN]
           strain_energy         [nN·µm]; contractile_moment [nN·µm]

@@ -46,6 +46,8 @@ COLUMNS = (
     ("delta_eps_A", "Δε_A images", "{:>11.4f}"),
     ("delta_eps_A_spread", "spread", "{:>7.4f}"),
     ("delta_eps_A_direct", "Δε_A direct", "{:>11.4f}"),
+    ("delta_eps_A_robust", "robust images", "{:>13.4f}"),
+    ("delta_eps_A_robust_direct", "robust direct", "{:>13.4f}"),
 )
 #: The reference protocol's extra column: the direct Δε_A of the exact equilibrium.
 EXACT_COLUMN = ("delta_eps_A_exact", "Δε_A exact", "{:>10.4f}")
@@ -226,6 +228,8 @@ class TFMTable:
             "delta_eps_A",
             "delta_eps_A_direct",
             "delta_eps_A_exact",
+            "delta_eps_A_robust",
+            "delta_eps_A_robust_direct",
             "n_fa",
             "n_sf",
         )
@@ -277,6 +281,8 @@ class TFMTable:
                     if np.isfinite(m["delta_eps_A_exact"])
                     else ""
                 )
+                + f"; robust: images {format_mean_sem(m, 'delta_eps_A_robust')}, direct "
+                f"{format_mean_sem(m, 'delta_eps_A_robust_direct')}"
                 + f" (± SEM, n = {len(self.column('cell', eps))})"
             )
         return lines
@@ -291,7 +297,19 @@ class TFMTable:
 
 
 #: The measures a study summary compares with its control: (key, name of the change).
-STUDY_MEASURES = (("delta_eps_A", "relative"), ("delta_eps_A_direct", "relative_direct"))
+STUDY_MEASURES = (
+    ("delta_eps_A", "relative"),
+    ("delta_eps_A_direct", "relative_direct"),
+    ("delta_eps_A_robust", "relative_robust"),
+    ("delta_eps_A_robust_direct", "relative_robust_direct"),
+)
+#: Column labels of the measures.
+MEASURE_LABELS = {
+    "delta_eps_A": "Δε_A images",
+    "delta_eps_A_direct": "Δε_A direct",
+    "delta_eps_A_robust": "robust images",
+    "delta_eps_A_robust_direct": "robust direct",
+}
 
 
 def _paired(runs, key: str, variant: str, control: str, eps: float) -> PairedChange:
@@ -351,7 +369,7 @@ class StudySummary:
                 if not sel:
                     continue
                 row = {"variant": v, "area_strain": eps, "n": len(sel)}
-                for key in ("delta_eps_A", "delta_eps_A_direct", "mean_fa_force"):
+                for key in (*(k for k, _ in STUDY_MEASURES), "mean_fa_force"):
                     row[key], row[key + "_sem"] = mean_sem([r[key] for r in sel])
                 rows.append(row)
         ctrl = {r["area_strain"]: r for r in rows if r["variant"] == control}
@@ -369,20 +387,35 @@ class StudySummary:
         stage_seconds = {k: float(np.mean(v)) for k, v in stages.items()}
         return cls(rows, runs, control, stage_seconds, None if path is None else str(path))
 
+    def measures(self) -> list[tuple[str, str, str]]:
+        """The measures with values: (key, change key, label) of :data:`STUDY_MEASURES`."""
+        return [
+            (key, rel, MEASURE_LABELS[key])
+            for key, rel in STUDY_MEASURES
+            if any(np.isfinite(r[key]) for r in self.rows)
+        ]
+
     def table(self) -> str:
-        """The summary as a Markdown table (changes with their paired 95 % interval)."""
+        """The summary as a Markdown table (changes with their paired 95 % interval).
+
+        One pair of columns (mean ± SEM, change [95 % CI]) per measure the
+        study computed (a study without images has no image columns).
+        """
         num = format_number
+        measures = self.measures()
+        head = "".join(f" {label} (mean ± SEM) | change [95 % CI] |" for _, _, label in measures)
         lines = [
-            "| variant | ε_A | n | Δε_A images (mean ± SEM) | change [95 % CI] "
-            "| Δε_A direct (mean ± SEM) | change [95 % CI] | FA force [nN] |",
-            "|---|---|---|---|---|---|---|---|",
+            f"| variant | ε_A | n |{head} FA force [nN] |",
+            "|---|---|---|" + "---|---|" * len(measures) + "---|",
         ]
         for r in self.rows:
+            cells = "".join(
+                f" {format_mean_sem(r, key)} | {format_change(r, rel)} |"
+                for key, rel, _ in measures
+            )
             lines.append(
-                f"| {r['variant']} | {r['area_strain']:g} | {r['n']} | "
-                f"{format_mean_sem(r, 'delta_eps_A')} | {format_change(r, 'relative')} | "
-                f"{format_mean_sem(r, 'delta_eps_A_direct')} | "
-                f"{format_change(r, 'relative_direct')} | {num(r['mean_fa_force'], '.3f')} |"
+                f"| {r['variant']} | {r['area_strain']:g} | {r['n']} |{cells} "
+                f"{num(r['mean_fa_force'], '.3f')} |"
             )
         lines.append("")
         lines.append(self.resolution_note())
@@ -391,22 +424,16 @@ class StudySummary:
     def resolution_note(self, effect: float = 0.05) -> str:
         """What the intervals mean, and how many cells would resolve a change of *effect*."""
         n_cells = max((r["n"] for r in self.rows), default=0)
-        need = {k: self.cells_to_resolve(effect, k) for k, _ in STUDY_MEASURES}
         text = (
             f"Changes against {self.control!r}, paired by cell, with their "
             f"{CONFIDENCE:.0%} interval (Student t over the cells); * the interval excludes 0."
         )
-        if n_cells > 1 and need["delta_eps_A"] > 0:
+        need = [(self.cells_to_resolve(effect, key), label) for key, _, label in self.measures()]
+        need = [f"{n} ({label})" for n, label in need if n > 0]
+        if n_cells > 1 and need:
             text += (
-                f" At the spread of the per-cell changes seen here, ±{effect:.0%} needs "
-                f"{need['delta_eps_A']} cells (images; direct {need['delta_eps_A_direct']}) "
-                f"per variant; this study has {n_cells}."
-            )
-        elif n_cells > 1 and need["delta_eps_A_direct"] > 0:
-            text += (
-                f" At the spread of the per-cell changes seen here, ±{effect:.0%} needs "
-                f"{need['delta_eps_A_direct']} cells (direct) per variant; this study has "
-                f"{n_cells}."
+                f" At the spread of the per-cell changes seen here, an interval of ±{effect:.0%} "
+                "needs, per variant, " + ", ".join(need) + f" cells; this study has {n_cells}."
             )
         return text
 

@@ -285,6 +285,22 @@ class TFMResult:
         """Δε_A of the directly projected exact field (NaN if not computed)."""
         return self.direct.delta if self.direct is not None else math.nan
 
+    @property
+    def delta_eps_A_robust(self) -> float:
+        """The robust contraction measure from the images, mean over the marker sets.
+
+        ``median(around) − lower-half mean(under)``
+        (:attr:`cellase.tfm.strain.AreaStrainMeasure.delta_robust`): the 4-bin
+        rule's idea without its min–max bin edges (NaN without images).
+        """
+        d = np.array([m.delta_robust for m in self.measures], dtype=float)
+        return float(d.mean()) if d.size else math.nan
+
+    @property
+    def delta_eps_A_robust_direct(self) -> float:
+        """The robust measure of the directly projected exact field (NaN if not computed)."""
+        return self.direct.delta_robust if self.direct is not None else math.nan
+
     def __repr__(self) -> str:
         return (
             f"TFMResult(area_strain={self.area_strain:g}, fov={self.fov.shape}, "

@@ -19,7 +19,29 @@ The 4-bin rule
     of the centres of the two lower bins; around the cell it is the centre
     of the most populated bin (the lowest such bin on a tie).
     ``Δε_A = around − under`` (:func:`measure`), positive for a cell that
-    contracts its footprint.
+    contracts its footprint. The reference does not say which point of a
+    bin is its value; cellase takes the centre, and ``point="lower"`` or
+    ``"upper"`` (the bin's lower or upper edge) measure what the choice is
+    worth (:func:`bin_value`).
+Robust measures
+    The bin edges hang on each region's two most extreme pixels, so a small
+    change of the field moves Δε_A by up to 10–25 % on single cells
+    (benchmarks/README.md, "Contraction measures"). Reported beside it, from
+    the same regions (:class:`RegionStatistics`):
+
+    * ``delta_robust = median(around) − lower-half mean(under)``, the lower-half
+      mean being the mean of the ⌈n/2⌉ smallest strains under the cell. The
+      reference's intent with continuous statistics: the contracted part
+      under the cell (the two lower bins hold roughly half of the
+      footprint's pixels on the default cells) against the typical strain
+      around it (the most populated bin is a coarse mode). Same scale as
+      Δε_A, with a fraction of its jitter (up to 40× less in the worst cell).
+    * ``delta_mean = mean(around) − mean(under)``, the plain difference of the
+      regions' mean strains (smaller than Δε_A: the whole footprint and the
+      stretched ring next to it enter).
+
+    Both are continuous in every pixel strain, so no single pixel and no bin
+    edge can make them jump.
 
 Examples
 --------
@@ -30,6 +52,8 @@ Examples
 0.1025
 >>> bin_value([0.0, 0.0, 1.0, 2.0, 4.0], "under").value       # bins of width 1
 0.8333333333333334
+>>> region_statistics([0.0, 1.0, 2.0, 3.0, 10.0]).lower_half_mean   # of 0, 1, 2
+1.0
 """
 
 from __future__ import annotations
@@ -45,8 +69,10 @@ from ..errors import GeometryError, ParameterError
 from .markers import FieldOfView
 
 __all__ = [
+    "BIN_POINTS",
     "AreaStrainMeasure",
     "BinnedStrain",
+    "RegionStatistics",
     "Regions",
     "area_strain",
     "area_strain_from_field",
@@ -54,11 +80,14 @@ __all__ = [
     "cell_regions",
     "measure",
     "outline_mask",
+    "region_statistics",
     "vicinity_polygon",
 ]
 
 #: Number of bins of the SPEC §7 rule.
 N_BINS = 4
+#: The point of a bin that stands for it in the 4-bin rule (:func:`bin_value`).
+BIN_POINTS = ("centre", "lower", "upper")
 
 
 def area_strain(gradient: ArrayLike) -> NDArray[np.float64]:
@@ -207,20 +236,65 @@ def cell_regions(outline: ArrayLike, fov: FieldOfView, vicinity_scale: float = 2
 
 @dataclass(frozen=True)
 class BinnedStrain:
-    """One region's strains in 4 bins and the value the SPEC rule takes from them."""
+    """One region's strains in 4 bins and the value the SPEC rule takes from them.
+
+    Attributes
+    ----------
+    rule : {"under", "around"}
+        The rule applied (:func:`bin_value`).
+    value : float
+        The rule's value.
+    edges : (5,) array
+        Bin edges (the region's minimum and maximum at the ends).
+    counts : (4,) int array
+        Pixels per bin.
+    point : {"centre", "lower", "upper"}
+        The point of a bin that stood for it.
+    """
 
     rule: str
     value: float
     edges: NDArray[np.float64] = field(repr=False)
     counts: NDArray[np.int64] = field(repr=False)
+    point: str = "centre"
 
     @property
     def centres(self) -> NDArray[np.float64]:
         """Bin centres."""
         return 0.5 * (self.edges[:-1] + self.edges[1:])
 
+    @property
+    def points(self) -> NDArray[np.float64]:
+        """The value of each bin under :attr:`point` (centres, lower or upper edges)."""
+        return _bin_points(self.edges, self.point)
 
-def bin_value(values: ArrayLike, rule: str) -> BinnedStrain:
+
+def _check_point(point: str) -> str:
+    if not isinstance(point, str) or point not in BIN_POINTS:
+        raise ParameterError(
+            f"point = {point!r}; expected one of {', '.join(map(repr, BIN_POINTS))}"
+        )
+    return point
+
+
+def _bin_points(edges: NDArray[np.float64], point: str) -> NDArray[np.float64]:
+    if point == "lower":
+        return edges[:-1]
+    if point == "upper":
+        return edges[1:]
+    return 0.5 * (edges[:-1] + edges[1:])
+
+
+def _region_values(values: ArrayLike, name: str) -> NDArray[np.float64]:
+    v = np.asarray(values, dtype=float).ravel()
+    if v.size == 0:
+        raise GeometryError(f"the region for the {name} holds no pixels")
+    if not np.all(np.isfinite(v)):
+        raise ParameterError(f"{int(np.sum(~np.isfinite(v)))} strains are NaN or infinite")
+    return v
+
+
+def bin_value(values: ArrayLike, rule: str, point: str = "centre") -> BinnedStrain:
     """Apply the SPEC §7 4-bin rule to a region's strains.
 
     Parameters
@@ -228,58 +302,196 @@ def bin_value(values: ArrayLike, rule: str) -> BinnedStrain:
     values : array
         The region's pixel strains (any shape; NaNs are an error).
     rule : {"under", "around"}
-        ``"under"``: count-weighted mean of the two lower bins' centres;
-        ``"around"``: centre of the most populated bin.
+        ``"under"``: count-weighted mean of the two lower bins' values;
+        ``"around"``: value of the most populated bin (the lowest on a tie).
+    point : {"centre", "lower", "upper"}
+        The point of a bin that is its value: its centre (default, cellase's
+        reading of the reference, which leaves it open), its lower edge or
+        its upper edge. Lower (upper) edges move each region's value by
+        minus (plus) half its bin width. A constant region gives the
+        constant whatever the point.
+
+    Returns
+    -------
+    BinnedStrain
+
+    Raises
+    ------
+    ParameterError
+        An unknown ``rule`` or ``point`` (the message names the valid ones),
+        NaN or infinite strains.
+    GeometryError
+        No values.
 
     Examples
     --------
     >>> b = bin_value([0.0, 1.0, 1.1, 1.2, 2.0, 4.0], "around")
     >>> b.counts.tolist(), b.value                   # bins [0,1), [1,2), [2,3), [3,4]
     ([1, 3, 1, 1], 1.5)
+    >>> [bin_value([0.0, 0.0, 1.0, 2.0, 4.0], "under", p).value for p in BIN_POINTS]
+    [0.8333333333333334, 0.3333333333333333, 1.3333333333333333]
+    >>> bin_value([1.0, 2.0], "under", point="middle")
+    Traceback (most recent call last):
+    ...
+    cellase.errors.ParameterError: point = 'middle'; expected one of 'centre', 'lower', 'upper'
     """
-    v = np.asarray(values, dtype=float).ravel()
     if rule not in ("under", "around"):
         raise ParameterError(f"rule = {rule!r}; expected 'under' or 'around'")
-    if v.size == 0:
-        raise GeometryError(f"the region for the {rule!r} rule holds no pixels")
-    if not np.all(np.isfinite(v)):
-        raise ParameterError(f"{int(np.sum(~np.isfinite(v)))} strains are NaN or infinite")
+    point = _check_point(point)
+    v = _region_values(values, f"{rule!r} rule")
     lo, hi = float(v.min()), float(v.max())
     if hi == lo:  # a constant field: every bin rule gives the constant
         edges = lo + np.array([-2.0, -1.0, 0.0, 1.0, 2.0]) * max(abs(lo), 1.0) * 1e-12
         counts = np.array([0, 0, v.size, 0])
-        return BinnedStrain(rule, lo, edges, counts)
+        return BinnedStrain(rule, lo, edges, counts, point)
     counts, edges = np.histogram(v, bins=N_BINS, range=(lo, hi))
-    centres = 0.5 * (edges[:-1] + edges[1:])
+    values_ = _bin_points(edges, point)
     if rule == "under":
         c = counts[:2]
-        value = float(np.dot(c, centres[:2]) / c.sum())
+        value = float(np.dot(c, values_[:2]) / c.sum())
     else:
-        value = float(centres[int(np.argmax(counts))])
-    return BinnedStrain(rule, value, edges, counts)
+        value = float(values_[int(np.argmax(counts))])
+    return BinnedStrain(rule, value, edges, counts, point)
+
+
+@dataclass(frozen=True)
+class RegionStatistics:
+    """Order statistics of one region's strains: the inputs of the robust measures.
+
+    Attributes
+    ----------
+    n : int
+        Pixels in the region.
+    mean : float
+        Mean strain.
+    median : float
+        Median strain (the mean of the two middle values for even ``n``).
+    lower_half_mean : float
+        Mean of the ⌈n/2⌉ smallest strains (the median included for odd
+        ``n``): the contracted half of the region.
+    """
+
+    n: int
+    mean: float
+    median: float
+    lower_half_mean: float
+
+
+def region_statistics(values: ArrayLike) -> RegionStatistics:
+    """Mean, median and lower-half mean of a region's strains (:class:`RegionStatistics`).
+
+    One partial sort (``np.partition``), O(n); deterministic. Every statistic
+    is a continuous function of the strains: moving one pixel by δ moves it
+    by at most δ (median) or δ/⌈n/2⌉ (means).
+
+    Parameters
+    ----------
+    values : array
+        The region's pixel strains (any shape; NaNs are an error).
+
+    Returns
+    -------
+    RegionStatistics
+
+    Raises
+    ------
+    ParameterError
+        NaN or infinite strains.
+    GeometryError
+        No values.
+
+    Examples
+    --------
+    >>> region_statistics([3.0, 0.0, 10.0, 1.0, 2.0])
+    RegionStatistics(n=5, mean=3.2, median=2.0, lower_half_mean=1.0)
+    >>> region_statistics([0.0, 1.0, 3.0, 8.0])        # even n: the 2 smallest
+    RegionStatistics(n=4, mean=3.0, median=2.0, lower_half_mean=0.5)
+    """
+    v = _region_values(values, "region statistics")
+    n = v.size
+    k = (n + 1) // 2  # ⌈n/2⌉: the lower half, and the (upper) middle index below
+    p = np.partition(v, sorted({k - 1, n // 2}))
+    median = float(p[k - 1]) if n % 2 else 0.5 * (float(p[k - 1]) + float(p[k]))
+    return RegionStatistics(
+        n=int(n), mean=float(v.mean()), median=median, lower_half_mean=float(p[:k].mean())
+    )
 
 
 @dataclass(frozen=True)
 class AreaStrainMeasure:
-    """Δε_A of one strain map: ``around.value − under.value``."""
+    """The contraction measures of one strain map.
+
+    Attributes
+    ----------
+    under, around : BinnedStrain
+        The 4-bin rule of each region; :attr:`delta` is SPEC §7's Δε_A.
+    under_stats, around_stats : RegionStatistics or None
+        Each region's order statistics (:func:`measure` always sets them;
+        None only for a measure built by hand from the bins, whose
+        :attr:`delta_mean` and :attr:`delta_robust` are then NaN).
+    """
 
     under: BinnedStrain
     around: BinnedStrain
+    under_stats: RegionStatistics | None = None
+    around_stats: RegionStatistics | None = None
 
     @property
     def delta(self) -> float:
         """Δε_A = around − under (dimensionless; > 0 for a contracted footprint)."""
         return self.around.value - self.under.value
 
+    @property
+    def delta_robust(self) -> float:
+        """``median(around) − lower-half mean(under)``: Δε_A without the extremes.
+
+        The recommended robust measure (module docstring); NaN without the
+        region statistics.
+        """
+        if self.under_stats is None or self.around_stats is None:
+            return float("nan")
+        return self.around_stats.median - self.under_stats.lower_half_mean
+
+    @property
+    def delta_mean(self) -> float:
+        """``mean(around) − mean(under)`` (NaN without the region statistics)."""
+        if self.under_stats is None or self.around_stats is None:
+            return float("nan")
+        return self.around_stats.mean - self.under_stats.mean
+
     def __repr__(self) -> str:
         return (
             f"AreaStrainMeasure(delta={self.delta:.5g}, under={self.under.value:.5g}, "
-            f"around={self.around.value:.5g})"
+            f"around={self.around.value:.5g}, delta_robust={self.delta_robust:.5g}, "
+            f"delta_mean={self.delta_mean:.5g})"
         )
 
 
-def measure(strain: ArrayLike, regions: Regions) -> AreaStrainMeasure:
-    """Δε_A of an area-strain map ``(ny, nx)`` on the regions' field of view.
+def measure(strain: ArrayLike, regions: Regions, point: str = "centre") -> AreaStrainMeasure:
+    """Δε_A and the robust measures of an area-strain map ``(ny, nx)``.
+
+    Parameters
+    ----------
+    strain : (ny, nx) array
+        Area strain on the regions' field of view.
+    regions : Regions
+        The pixels under and around the cell (:func:`cell_regions`).
+    point : {"centre", "lower", "upper"}
+        The point of a bin that is its value in the 4-bin rule
+        (:func:`bin_value`; default the centre). It changes only
+        :attr:`AreaStrainMeasure.delta`.
+
+    Returns
+    -------
+    AreaStrainMeasure
+        ``.delta`` (Δε_A, SPEC §7), ``.delta_robust`` and ``.delta_mean``.
+
+    Raises
+    ------
+    ParameterError
+        A strain map of another shape, NaN strains, an unknown ``point``.
+    GeometryError
+        An empty region.
 
     Examples
     --------
@@ -288,15 +500,30 @@ def measure(strain: ArrayLike, regions: Regions) -> AreaStrainMeasure:
     >>> fov = FieldOfView.covering([[-10, -10], [10, 10]], margin_um=1.0, pixel_um=0.5)
     >>> r = cell_regions([[-5, -5], [5, -5], [5, 5], [-5, 5]], fov)
     >>> m = measure(np.where(r.under, -0.02, 0.01), r)   # uniform in each region
-    >>> round(m.delta, 12)
-    0.03
+    >>> round(m.delta, 12), round(m.delta_robust, 12), round(m.delta_mean, 12)
+    (0.03, 0.03, 0.03)
+
+    One of the footprint's 361 pixels at −1 sets the bin range: Δε_A jumps
+    from 0.03 to 0.8875 (the lowest bin holds that pixel alone), the robust
+    measures move by 0.98/181 and 0.98/361:
+
+    >>> eps = np.where(r.under, -0.02, 0.01)
+    >>> i, j = np.argwhere(r.under)[0]
+    >>> eps[i, j] = -1.0
+    >>> m = measure(eps, r)
+    >>> round(m.delta, 6), round(m.delta_robust, 6), round(m.delta_mean, 6)
+    (0.8875, 0.035414, 0.032715)
     """
     eps = np.asarray(strain, dtype=float)
     if eps.shape != regions.fov.shape:
         raise ParameterError(
             f"strain map has shape {eps.shape}; the regions' field of view is {regions.fov.shape}"
         )
+    point = _check_point(point)
+    under, around = eps[regions.under], eps[regions.around]
     return AreaStrainMeasure(
-        under=bin_value(eps[regions.under], "under"),
-        around=bin_value(eps[regions.around], "around"),
+        under=bin_value(under, "under", point),
+        around=bin_value(around, "around", point),
+        under_stats=region_statistics(under),
+        around_stats=region_statistics(around),
     )
