@@ -41,7 +41,35 @@ state (:mod:`cellase.substrate`).
     differences would cost 2 n_FA nonlinear solves. ``jacobian="tangent"``
     takes the cell's part from the diagonal blocks of the condensed cell
     stiffness too (one factorisation of the network Hessian; the δ → 0
-    limit of the same differences, and far cheaper).
+    limit of the same differences, and far cheaper). Both are computed at
+    the current state, every iteration.
+
+    The reference took the full per-FA step (``search="none"``): its
+    cross terms are large (FAs ~1 µm apart share the substrate, SFs join FA
+    pairs), so it oscillates and leaves a median 14–26 % (up to 50 %) of the
+    initial R_cell after 10 iterations on the default cells, where the
+    reference reported 5–7 %; ``"subspace"`` leaves 2–4 % (at most 6.9 %).
+    ``search="subspace"`` (default) keeps what makes the scheme — one cell
+    relaxation per iteration, each FA's step from its own 2 × 2 block and
+    residual, no FA–FA terms in it — and chooses only a few scalars: the step
+    is ``s = a d + b R + c J_k R + β s_prev`` per FA (d the LM step
+    ``−(JᵀJ + μ)⁻¹ Jᵀ R`` of the FA, s_prev the previous step), with
+    (a, b, c, β) minimising the tangent model ``|R + J s|`` of R_cell, J the
+    full Jacobian ``−(K_S + K_C)`` (condensed cell stiffness plus the
+    substrate's, cross terms included: they enter only these four numbers;
+    the tangent model also with ``jacobian="fd"``, which sets only the
+    per-FA blocks).
+    The momentum term makes it a conjugate-residual-like iteration with the
+    per-FA blocks as preconditioner; the two extra per-FA directions let the search
+    weight stiff and soft FAs differently (``R`` against ``J_k⁻¹ R``).
+    ``"two-term"`` uses (a d + β s_prev) only and ``"line"`` the optimal
+    scalar step a d alone. A step that does not lower R_cell is rejected
+    (the state before it restored, no relaxation needed) and replaced by the
+    optimal step along d, then by that halved, each trial one more
+    relaxation (``extra["rejected_steps"]``), so R_cell decreases strictly;
+    if no trial of an iteration lowers it (R_cell at the noise of the
+    relaxations) the LM loop ends there (``extra["stalled"]``). Measured in
+    ``benchmarks/lm.py`` (``benchmarks/README.md``).
 """
 
 from __future__ import annotations
@@ -67,10 +95,13 @@ from .substrate.base import BoundSubstrate, SubstrateModel, first_moment
 from .substrate.calculator import SubstrateCalculator
 from .substrate.linearized import LinearizedSubstrate
 
-__all__ = ["METHODS", "CoupledResult", "LinearizedSubstrate", "couple"]
+__all__ = ["LM_SEARCHES", "METHODS", "CoupledResult", "LinearizedSubstrate", "couple"]
 
 #: Methods of :func:`couple`.
 METHODS = ("monolithic", "lm")
+
+#: Step searches of ``couple(method="lm")`` (the first is the default; module docstring).
+LM_SEARCHES = ("subspace", "two-term", "line", "none")
 
 
 @dataclass
@@ -121,7 +152,11 @@ class CoupledResult:
         Seconds since the call began at each history entry (the set-up —
         the rigid relaxation and binding the substrate — comes first).
     extra : dict
-        Method details (e.g. ``inner_newton_steps`` of the nonlinear path).
+        Method details: ``inner_newton_steps`` of the nonlinear monolithic
+        path; for LM ``jacobian``, ``search``, ``relaxations`` (cell
+        relaxations with the FAs held, the start's included: one per
+        iteration plus ``rejected_steps`` plus, for ``jacobian="fd"``,
+        2 n_FA per iteration), ``rejected_steps`` and ``stalled``.
     """
 
     atoms: Atoms
@@ -348,11 +383,12 @@ def _cell_forces_at(work: Atoms, fa: NDArray, x_fa: NDArray, tol: float) -> tupl
     return f[fa].copy(), float(np.linalg.norm(f[other]))
 
 
-def _cell_tangent_blocks(work: Atoms, fa: NDArray, solver: str) -> NDArray:
-    """Diagonal 2 × 2 blocks of the cell's condensed FA stiffness (n_FA, 2, 2) [nN/µm].
+def _cell_condensed_stiffness(work: Atoms, fa: NDArray, solver: str) -> NDArray:
+    """The cell's condensed FA stiffness ``K_C`` (2 n_FA, 2 n_FA) [nN/µm], DOF ``2 k + c``.
 
     ``K_C = H_ff − H_fi H_ii⁻¹ H_if`` of the network Hessian at the relaxed
-    state (i: non-FA nodes), only its per-FA diagonal blocks.
+    state (i: non-FA nodes): one factorisation of ``H_ii`` and a solve with
+    the 2 n_FA FA columns.
     """
     net = NetworkCalculator(activated=True)
     h = net.get_hessian(work, modified=True).tocsr()
@@ -367,47 +403,116 @@ def _cell_tangent_blocks(work: Atoms, fa: NDArray, solver: str) -> NDArray:
     h_if = h[dof_i][:, dof_f].toarray()
     h_ff = h[dof_f][:, dof_f].toarray()
     solve = factorize(h_ii.tocsc(), solver, check_pd=False, cholmod_mode=CHOLMOD_MODE).solve
-    x = solve(h_if)
-    k = h_ff - h_if.T @ x
-    m = len(fa)
-    return k.reshape(m, 2, m, 2)[np.arange(m), :, np.arange(m), :]
+    return h_ff - h_if.T @ solve(h_if)
 
 
-def _lm(work, sub, fa, tol, max_iter, damping, jacobian, fd_step):
+def _diagonal_blocks(k: NDArray) -> NDArray:
+    """The per-FA 2 × 2 diagonal blocks (n, 2, 2) of a (2n, 2n) FA matrix (DOF ``2 k + c``)."""
+    m = k.shape[0] // 2
+    return k.reshape(m, 2, m, 2)[np.arange(m), :, np.arange(m), :].copy()
+
+
+#: Trial steps per LM iteration before it gives up (the searched step, then the
+#: optimal step a d along the LM direction alone, then that halved; "line": a d
+#: and its halvings).
+_LM_TRIALS = 6
+
+
+def _search_directions(jac: NDArray, r: NDArray, d: NDArray, search: str) -> list[NDArray]:
+    """The per-FA directions (each (n, 2)) that the step of one LM iteration combines.
+
+    ``d`` (the LM step of each FA) first; for "subspace" also the residual
+    itself and ``J_k R(k)`` — both, like ``d``, from FA k's own 2 × 2 block
+    only.
+    """
+    if search != "subspace":
+        return [d]
+    return [d, r.copy(), np.einsum("kij,kj->ki", jac, r)]
+
+
+def _lm(work, sub, fa, tol, max_iter, damping, jacobian, fd_step, search):
     lam = sub.reference_positions
     n = len(fa)
     u = work.positions[fa, :2] - lam
     history = _Trace()
+    counts = {"relaxations": 0, "rejected_steps": 0}
+
+    def residual_at(u_new: NDArray) -> NDArray:
+        counts["relaxations"] += 1
+        f_c, _ = _cell_forces_at(work, fa, lam + u_new, 0.1 * tol)
+        return sub.forces(u_new) + f_c
+
+    def restore(positions: NDArray) -> None:
+        work.set_constraint()
+        work.set_positions(positions)
+        work.set_constraint(FixAtoms(indices=fa))
+
+    r = residual_at(u)
+    history.append(float(np.linalg.norm(r)))
     its = 0
-    while True:
-        f_c, _ = _cell_forces_at(work, fa, lam + u, 0.1 * tol)
-        r = sub.forces(u) + f_c
-        history.append(float(np.linalg.norm(r)))
-        if history[-1] < tol or its >= max_iter:
-            break
-        # the substrate's per-FA blocks (exact differences for the linear models)
-        ks = sub.stiffness(u).reshape(n, 2, n, 2)
-        jac = -ks[np.arange(n), :, np.arange(n), :]  # (n, 2, 2)
+    last_step = None  # the previous accepted step: the momentum direction of the searches
+    stalled = False
+    while history[-1] >= tol and its < max_iter:
+        # the substrate's per-FA blocks (exact differences for the linear models), at u
+        ks = sub.stiffness(u)
+        jac = -_diagonal_blocks(ks)  # (n, 2, 2)
+        kc = None
+        if jacobian == "tangent" or search != "none":
+            kc = _cell_condensed_stiffness(work, fa, "auto")  # at the state relaxed at u
         if jacobian == "tangent":
-            jac -= _cell_tangent_blocks(work, fa, "auto")
+            jac -= _diagonal_blocks(kc)
         else:  # per-FA finite differences: each FA alone moved by δ along x, then y
             base = work.get_positions()
+            f_c = r - sub.forces(u)
             for k in range(n):
                 for c in range(2):
                     x = lam + u
                     x[k, c] += fd_step
+                    counts["relaxations"] += 1
                     f_p, _ = _cell_forces_at(work, fa, x, 0.1 * tol)
                     jac[k, :, c] += (f_p[k] - f_c[k]) / fd_step
-                    work.set_constraint()
-                    work.set_positions(base)
+                    restore(base)
         jtj = np.einsum("kji,kjl->kil", jac, jac)
         tr = np.trace(jtj, axis1=1, axis2=2)[:, None, None] / 2.0
         mu = (damping + 1e-12) * tr  # (the floor keeps a degenerate J solvable)
-        step = -np.linalg.solve(jtj + mu * np.eye(2), np.einsum("kji,kj->ki", jac, r)[..., None])
-        u = u + step[..., 0]
+        rhs = np.einsum("kji,kj->ki", jac, r)[..., None]
+        d = -np.linalg.solve(jtj + mu * np.eye(2), rhs)[..., 0]
         its += 1
-    # leave the network relaxed at the last u
-    return its, history, {"jacobian": jacobian}
+        if search == "none":  # the reference: the full per-FA step, whatever it does to R_cell
+            u = u + d
+            r = residual_at(u)
+            history.append(float(np.linalg.norm(r)))
+            continue
+        # the step: a combination of per-FA directions whose few scalar coefficients minimise
+        # the tangent model |R + J s| of R_cell (J the full Jacobian, cross terms included)
+        dirs = _search_directions(jac, r, d, search)
+        if search != "line" and last_step is not None:
+            dirs.append(last_step)
+        k_full = ks + kc
+        a = np.stack([-(k_full @ x.ravel()) for x in dirs], axis=1)
+        col = np.maximum(np.linalg.norm(a, axis=0), 1e-300)
+        coef = np.linalg.lstsq(a / col, -r.ravel(), rcond=None)[0] / col
+        jd = a[:, 0]
+        alpha = -float(r.ravel() @ jd) / max(float(jd @ jd), 1e-300)
+        if search == "line":  # a d, then halved
+            trials = [(0.5**j * alpha) * d for j in range(_LM_TRIALS)]
+        else:  # the searched step, then a d, then halved
+            trials = [sum(c * x for c, x in zip(coef, dirs, strict=True))]
+            trials += [(0.5**j * alpha) * d for j in range(_LM_TRIALS - 1)]
+        base = work.get_positions()
+        for trial in trials:  # a step that does not lower R_cell is rejected
+            r_new = residual_at(u + trial)
+            if float(np.linalg.norm(r_new)) < history[-1]:
+                u, r, last_step = u + trial, r_new, trial
+                break
+            counts["rejected_steps"] += 1
+            restore(base)
+        else:  # no trial lowered R_cell (R_cell at the noise of the relaxations): stop here
+            stalled = True
+            history.append(history[-1])
+            break
+        history.append(float(np.linalg.norm(r)))
+    return its, history, {"jacobian": jacobian, "search": search, "stalled": stalled, **counts}
 
 
 # -- the entry point ----------------------------------------------------------------------------
@@ -425,6 +530,7 @@ def couple(
     damping: float = 0.0,
     jacobian: str = "tangent",
     fd_step: float = 1e-3,
+    search: str = "subspace",
     logfile: str | None = None,
     raise_on_failure: bool = False,
 ) -> CoupledResult:
@@ -456,13 +562,21 @@ def couple(
         along the FA forces of the rigid-substrate relaxation; None — towards
         the FA centroid; or (n_FA,) angles / (n_FA, 2) vectors.
     damping : float
-        LM: Levenberg–Marquardt damping μ, relative to the mean diagonal of
-        each FA's JᵀJ (default 0: Gauss–Newton per FA).
+        LM: Levenberg–Marquardt damping μ of the per-FA step, relative to the
+        mean diagonal of each FA's JᵀJ (default 0: Gauss–Newton per FA; with
+        a search it shapes the direction, the search its length).
     jacobian : {"tangent", "fd"}
         LM: per-FA 2 × 2 Jacobians from the tangent stiffnesses or from
         finite differences (module docstring).
     fd_step : float
         LM with ``jacobian="fd"``: the FA perturbation δ [µm].
+    search : {"subspace", "two-term", "line", "none"}
+        LM: how the per-FA steps are scaled and combined (module docstring).
+        ``"subspace"`` (default): the per-FA LM step, residual and ``J_k R``
+        plus the previous step, four scalars from the tangent model of
+        R_cell; ``"two-term"``: LM step and previous step; ``"line"``: the
+        optimal scalar step along the LM step; ``"none"``: the reference's
+        full per-FA step. All but ``"none"`` reject steps that raise R_cell.
     logfile : str, optional
         Newton's log ("-" for stdout).
     raise_on_failure : bool
@@ -487,6 +601,10 @@ def couple(
     tol = check_tolerance(tol, "tol")
     if jacobian not in ("tangent", "fd"):
         raise ParameterError(f"jacobian = {jacobian!r}; expected 'tangent' or 'fd'")
+    if not isinstance(search, str) or search not in LM_SEARCHES:
+        raise ParameterError(
+            f"search = {search!r}; expected one of {', '.join(map(repr, LM_SEARCHES))}"
+        )
     if not (damping >= 0 and math.isfinite(damping)):
         raise ParameterError(f"damping = {damping!r} must be a finite number >= 0")
     if not (fd_step > 0 and math.isfinite(fd_step)):
@@ -516,7 +634,7 @@ def couple(
         damp = 0.0
     else:
         cap = 10 if max_iter is None else max_iter
-        its, history, extra = _lm(work, sub, fa, tol, cap, damping, jacobian, fd_step)
+        its, history, extra = _lm(work, sub, fa, tol, cap, damping, jacobian, fd_step, search)
         damp = damping
     res = _result(work, sub, fa, method, area_strain, history, its, t0, tol, damp, **extra)
     if method == "monolithic" and not res.converged and raise_on_failure:

@@ -81,31 +81,94 @@ def test_soft_substrate_carries_no_force(cell):
 def test_lm_agrees_where_it_converges(cell):
     """Given enough iterations the per-FA LM iteration converges, to the monolithic state.
 
-    It converges linearly (here ~0.95 per iteration): the cross terms it
-    neglects are the substrate's own coupling of FAs ~1 µm apart and the
-    SFs between FAs, whatever the stiffness ratio of cell and substrate.
+    Measured here: 17 iterations to R_cell < 1e-4 nN with the default
+    search, 48 with the reference's full per-FA step.
     """
     sub = HalfSpace(E=70.0)
     mono = cellase.couple(cell, sub, 0.1)
     lm = cellase.couple(cell, sub, 0.1, method="lm", tol=1e-4, max_iter=400)
     assert lm.converged, lm.history[-5:]
+    assert lm.iterations <= 30
     np.testing.assert_allclose(lm.fa_displacements, mono.fa_displacements, atol=1e-5)
     np.testing.assert_allclose(lm.fa_forces_cell, mono.fa_forces_cell, atol=1e-4)
     assert lm.history[0] == pytest.approx(mono.history[0], rel=1e-6)
     assert lm.residual_network < 1e-5
 
 
-def test_lm_reference_behaviour(cell):
-    """On the SPEC substrate LM only reduces R_cell by a factor ~5-10 in 10 iterations."""
-    lm = cellase.couple(cell, Layer(), 0.0, method="lm")
+@pytest.fixture(scope="module")
+def lm_runs(cell):
+    """10 LM iterations on the Layer at 0 %, per search."""
+    return {
+        search: cellase.couple(cell, Layer(), 0.0, method="lm", search=search)
+        for search in ("subspace", "two-term", "line", "none")
+    }
+
+
+def test_lm_reference_behaviour(cell, lm_runs):
+    """10 iterations of the default LM reach < 0.5 % of R_0 (SPEC §6: the reference 5-7 %).
+
+    Measured on this cell: 0.09 % (0 %); the reference's full per-FA step
+    (search="none") 2.6 %.
+    """
+    lm = lm_runs["subspace"]
     assert lm.iterations == 10 and len(lm.history) == 11 and not lm.converged
-    ratio = lm.history[-1] / lm.history[0]
-    assert 0.02 < ratio < 0.5
+    assert lm.extra["search"] == "subspace" and not lm.extra["stalled"]
+    # one relaxation per iteration (plus the start and any rejected trial step)
+    assert lm.extra["relaxations"] == 11 + lm.extra["rejected_steps"]
+    h = np.array(lm.history)
+    assert np.all(np.diff(h) < 0)  # rejected steps keep R_cell strictly decreasing
+    ratio = h[-1] / h[0]
+    assert ratio < 5e-3
+    ref = lm_runs["none"]
+    ref_ratio = ref.history[-1] / ref.history[0]
+    assert 0.01 < ref_ratio < 0.1 and ratio < 0.1 * ref_ratio
+    # the state is the one the history reports
+    assert lm.R_cell == pytest.approx(h[-1], rel=1e-6)
     fd = cellase.couple(cell, Layer(), 0.0, method="lm", jacobian="fd", max_iter=2)
     tan = cellase.couple(cell, Layer(), 0.0, method="lm", max_iter=2)
-    assert fd.history[1] == pytest.approx(tan.history[1], rel=0.05)  # FD ≈ tangent
+    assert tan.history == pytest.approx(lm.history[:3], rel=1e-9)
+    np.testing.assert_allclose(fd.history, tan.history, rtol=0.01)  # FD ≈ tangent
+    assert fd.extra["relaxations"] == 3 + 2 * 2 * len(fd.fa_indices)
     damped = cellase.couple(cell, Layer(), 0.0, method="lm", damping=1.0, max_iter=2)
     assert damped.damping == 1.0 and damped.history[1] > tan.history[1]
+
+
+def test_lm_searches(lm_runs):
+    """Each search adds to the last: R_10 / R_0 subspace < two-term < line < none (full step)."""
+    ratios = {k: r.history[-1] / r.history[0] for k, r in lm_runs.items()}
+    # measured: 0.0009, 0.0022, 0.011, 0.026
+    assert ratios["subspace"] < ratios["two-term"] < ratios["line"] < ratios["none"]
+    assert ratios["two-term"] < 0.5 * ratios["line"]
+    for search in ("two-term", "line"):
+        h = np.array(lm_runs[search].history)
+        assert np.all(np.diff(h) < 0), search
+        assert lm_runs[search].extra["relaxations"] == 11 + lm_runs[search].extra["rejected_steps"]
+    assert lm_runs["none"].extra["relaxations"] == 11
+
+
+def test_lm_rejects_steps_that_raise_r_cell(monkeypatch):
+    """A wrong tangent model: bad steps are rejected, R_cell still falls; hopeless ones stall."""
+    import cellase.coupling as coupling
+
+    cell = cellase.build.endothelial_cell(params=TINY, seed=2)
+    exact = coupling._cell_condensed_stiffness
+    # a cell 10× too soft in the model: steps overshoot, get rejected and halved
+    monkeypatch.setattr(coupling, "_cell_condensed_stiffness", lambda *a: 0.1 * exact(*a))
+    soft = cellase.couple(cell, Layer(), 0.0, method="lm")
+    assert soft.extra["rejected_steps"] > 0 and not soft.extra["stalled"]  # measured 16
+    assert soft.iterations == 10
+    assert soft.extra["relaxations"] == 11 + soft.extra["rejected_steps"]
+    h = np.array(soft.history)
+    assert np.all(np.diff(h) < 0) and h[-1] < 0.05 * h[0]  # measured 0.001
+    # a model of the wrong sign: no trial lowers R_cell, the start is kept
+    monkeypatch.setattr(coupling, "_cell_condensed_stiffness", lambda *a: -3.0 * exact(*a))
+    bad = cellase.couple(cell, Layer(), 0.0, method="lm")
+    assert bad.extra["stalled"] and bad.iterations == 1
+    assert bad.extra["rejected_steps"] == coupling._LM_TRIALS
+    assert bad.extra["relaxations"] == 1 + coupling._LM_TRIALS
+    assert bad.history == [bad.history[0]] * 2
+    assert bad.R_cell == pytest.approx(bad.history[0], rel=1e-6)
+    assert np.abs(bad.fa_displacements).max() == 0.0
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -148,6 +211,10 @@ def test_errors(cell):
         cellase.couple(cell, "layer")
     with pytest.raises(ParameterError, match="jacobian"):
         cellase.couple(cell, Layer(), method="lm", jacobian="broyden")
+    with pytest.raises(ParameterError, match="search = 'newton'; expected one of 'subspace'"):
+        cellase.couple(cell, Layer(), method="lm", search="newton")
+    with pytest.raises(ParameterError, match="search"):
+        cellase.couple(cell, Layer(), method="lm", search=True)
     with pytest.raises(ParameterError, match="area_strain"):
         cellase.couple(cell, Layer(), area_strain=-2.0)
     bound = Layer().bind([[0.0, 0.0]])
