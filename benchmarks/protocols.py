@@ -16,7 +16,8 @@ seeds (``cellase.experiment.case.case_seed``):
    direct projection instead of the images.
 
 Prints Markdown tables: the mean ± SEM over the cells per load case and the
-mean paired change against the exact protocol. About 25 min on one core.
+mean paired change against the exact protocol, for Δε_A and the robust
+measure (``TFMResult.delta_eps_A_robust``). About 25 min on one core.
 ``--cells 2`` for a quick look.
 """
 
@@ -84,6 +85,8 @@ def measure(cells: int) -> dict:
                 tfm = virtual_tfm(states[state], opts, seed=seed)
                 value = tfm.delta_eps_A if opts.images else tfm.delta_eps_A_direct
                 out.setdefault((name, eps), []).append(value)
+                robust = tfm.delta_eps_A_robust if opts.images else tfm.delta_eps_A_robust_direct
+                out.setdefault((name, eps, "robust"), []).append(robust)
             out.setdefault(("lm ratio", eps), []).append(lm.history[-1] / lm.history[0])
             print(
                 f"cell {s} ε {eps:g}: {time.perf_counter() - t0:.0f} s, LM R10/R0 "
@@ -100,19 +103,25 @@ def main() -> None:
     t0 = time.perf_counter()
     res = measure(args.cells)
     print(f"## Protocols and open choices: {args.cells} default cells, Layer\n")
-    print("| variant | ε_A | Δε_A (mean ± SEM) | change vs exact [95 % CI] |")
-    print("|---|---|---|---|")
+    print(
+        "| variant | ε_A | Δε_A (mean ± SEM) | change vs exact [95 % CI] "
+        "| robust (mean ± SEM) | change vs exact [95 % CI] |"
+    )
+    print("|---|---|---|---|---|---|")
     for name, _, _ in VARIANTS:
         for eps in (0.0, 0.1):
-            v = np.array(res[(name, eps)])
-            m, e = mean_sem(v)
-            pc = paired_change(v, np.array(res[(VARIANTS[0][0], eps)]))
-            ci = (
-                ""
-                if name == VARIANTS[0][0]
-                else (f"{pc.relative:+.1%} [{100 * pc.low:+.1f}, {100 * pc.high:+.1f}]")
-            )
-            print(f"| {name} | {eps:g} | {m:.4f} ± {e:.4f} | {ci} |")
+            cells = []
+            for tag in ((), ("robust",)):
+                v = np.array(res[(name, eps, *tag)])
+                m, e = mean_sem(v)
+                pc = paired_change(v, np.array(res[(VARIANTS[0][0], eps, *tag)]))
+                ci = (
+                    ""
+                    if name == VARIANTS[0][0]
+                    else f"{pc.relative:+.1%} [{100 * pc.low:+.1f}, {100 * pc.high:+.1f}]"
+                )
+                cells.append(f"{m:.4f} ± {e:.4f} | {ci}")
+            print(f"| {name} | {eps:g} | {' | '.join(cells)} |")
     for eps in (0.0, 0.1):
         r = np.array(res[("lm ratio", eps)])
         print(
