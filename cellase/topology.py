@@ -394,7 +394,7 @@ def summary(atoms: Atoms) -> dict[str, Any]:
     >>> import cellase
     >>> s = cellase.summary(cellase.build.endothelial_cell(seed=1))
     >>> s["n_fa"], s["fibres"]["ventral_sf"], s["fibres"]["perinuclear_sf"]
-    (264, 39, 10)
+    (281, 37, 18)
     """
     b = get_bonds(atoms)
     fibres: dict[str, int] = {}

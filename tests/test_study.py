@@ -59,9 +59,9 @@ def test_shipped_study_is_the_spec_design():
         "rep5",
         "rep6",
     ]
-    assert (s.cells, s.area_strains, s.substrate) == (5, (0.0, 0.1), "layer")
+    assert (s.cells, s.area_strains, s.substrate) == (10, (0.0, 0.1), "layer")
     runs = s.runs()
-    assert len(runs) == 7 * 5 * 2 and len({r.key for r in runs}) == 70
+    assert len(runs) == 7 * 10 * 2 and len({r.key for r in runs}) == 140
     v = {x.name: x for x in s.variants}
     assert v["rep1"].overrides == {"fibres.cortex.K_t": 37.8, "fibres.cortex.K_c": 3.78}
     assert v["rep2"].overrides == {"fibres.cortex.a": 0.935}
@@ -72,7 +72,7 @@ def test_shipped_study_is_the_spec_design():
     # common random numbers: the same cell seeds in every variant, seed + i
     for name in v:
         assert sorted({(r.cell, r.cell_seed) for r in runs if r.variant.name == name}) == [
-            (i, i) for i in range(5)
+            (i, i) for i in range(10)
         ]
 
 

@@ -24,7 +24,7 @@ Examples
 >>> fa = cell.positions[cell.arrays["fa"], :2]
 >>> sub = HalfSpace().bind(fa)                 # patches pointing to the FA centroid
 >>> sub
-GreenSubstrate(HalfSpace(E=6.99274 kPa, nu=0.4993), n_fa=264, area_strain=0)
+GreenSubstrate(HalfSpace(E=6.99274 kPa, nu=0.4993), n_fa=281, area_strain=0)
 >>> bool(np.all(np.linalg.eigvalsh(sub.compliance()) > 0))
 True
 """

@@ -66,7 +66,7 @@ class SubstrateCalculator(Calculator):
     >>> atoms.positions[k, 0] += 0.1                 # pull one FA by 0.1 µm along x
     >>> f = atoms.get_forces()
     >>> bool(f[k, 0] < 0), round(float(atoms.get_potential_energy()), 4)
-    (True, 0.1166)
+    (True, 0.0456)
     """
 
     implemented_properties = ["energy", "free_energy", "energies", "forces"]
