@@ -1,7 +1,7 @@
 """Benchmark: the full default parameter study (``inputs/study.toml``) on this machine.
 
-Runs ``cellase.study.run("inputs/study.toml", workers=N)`` — 7 variants × 5
-cells × 2 load cases = 70 full coupled-TFM runs — into a fresh file, and
+Runs ``cellase.study.run("inputs/study.toml", workers=N)`` — 7 variants × 10
+cells × 2 load cases = 140 full coupled-TFM runs — into a fresh file, and
 prints its wall time, the per-run cost by stage (generation, couple, regions,
 direct projection, images, registration, traction recovery; mean, median
 and max over the runs, summed over the marker sets) and the summary table.
