@@ -72,11 +72,19 @@ def test_relaxed_state_is_a_minimum(relaxed):
     """Newton's end point: exact Hessian restricted to free DOFs is positive semi-definite."""
     atoms = relaxed[0.1].atoms
     free = np.flatnonzero(~np.repeat(atoms.arrays["fa"], 2))
-    h = atoms.calc.get_hessian(atoms)[free][:, free]
-    from scipy.sparse.linalg import eigsh
+    h = atoms.calc.get_hessian(atoms)[free][:, free].tocsc()
+    import scipy.sparse as sp
 
-    lam = eigsh(h, k=1, sigma=-1e-3, which="LM", return_eigenvectors=False)
-    assert lam.min() > -1e-8
+    from cellase.errors import NotPositiveDefiniteError
+    from cellase.linalg import factorize
+
+    # the inertia of a factorisation, not ARPACK: the floppy pockets give a cluster of zero
+    # eigenvalues on which shift-invert eigsh from a random start may not converge.
+    # H + 1e-8 I positive definite <=> every eigenvalue of H > -1e-8
+    shift = 1e-8 * sp.identity(h.shape[0], format="csc")
+    factorize(h + shift, "superlu", check_pd=True)
+    with pytest.raises(NotPositiveDefiniteError):  # the check can fail: -H is not PSD
+        factorize(-h + shift, "superlu", check_pd=True)
 
 
 @pytest.mark.parametrize("optimizer", [LBFGS, FIRE])
