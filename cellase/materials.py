@@ -61,6 +61,7 @@ __all__ = [
     "NODE_KINDS",
     "SCHEMA",
     "SHIPPED_INPUTS",
+    "SIZE_RULES",
     "UNUSED_BY_MODEL",
     "FibreLaw",
     "Parameters",
@@ -158,6 +159,12 @@ def _fibre_specs() -> dict[str, _Spec]:
     return out
 
 
+#: How a random cell polygon gets its size (``membrane.size_rule``): ``"area"`` scales
+#: the drawn shape to an area uniform in ``membrane.cell_area_range`` (the default: the
+#: reference's ≈ 0.04 FA/µm², SPEC §1); ``"box"`` keeps the six uniform points in the
+#: ``polygon_box`` box as drawn (the literal rule; :func:`cellase.build.shape.draw_polygon`).
+SIZE_RULES = ("area", "box")
+
 #: Every valid key (dotted path) with its type and range.
 SCHEMA: dict[str, _Spec] = {
     "convention": _Spec("str", choices=CONVENTIONS),
@@ -166,7 +173,7 @@ SCHEMA: dict[str, _Spec] = {
     "membrane.polygon_box": _Spec("float", 10.0, 1e4),
     "membrane.n_vertices": _Spec("int", 3, 64),
     "membrane.min_cell_area": _Spec("float", 0.0, 1e8),
-    "membrane.size_rule": _Spec("str", choices=("area", "box")),
+    "membrane.size_rule": _Spec("str", choices=SIZE_RULES),
     "membrane.cell_area_range": _Spec("frange", 0.0, 1e8, lo_open=True),
     "nucleus.centre": _Spec("point"),
     "nucleus.angle_deg": _Spec("angle"),

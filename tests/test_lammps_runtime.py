@@ -517,15 +517,21 @@ def _make_unwritable(how: str, cache: Path, monkeypatch) -> None:
         raise ValueError(how)
 
 
+def _unwritable_cache(how: str, tmp_path: Path, monkeypatch) -> Path:
+    """A fresh plugin cache below *tmp_path*, made unwritable (:func:`_make_unwritable`)."""
+    cache = tmp_path / "cache"
+    _forget(monkeypatch, cache)
+    _make_unwritable(how, cache, monkeypatch)
+    return cache
+
+
 UNWRITABLE = ["file-as-cache", "file-as-lammps-dir", "read-only", "read-only-late"]
 
 
 @needs_plugin
 @pytest.mark.parametrize("how", UNWRITABLE)
 def test_unwritable_cache_builds_in_a_temporary_directory(tmp_path, monkeypatch, how):
-    cache = tmp_path / "cache"
-    _forget(monkeypatch, cache)
-    _make_unwritable(how, cache, monkeypatch)
+    cache = _unwritable_cache(how, tmp_path, monkeypatch)
     with pytest.warns(RuntimeWarning) as record:
         path = rt.plugin_library()
     st = rt.plugin_status()
@@ -549,9 +555,7 @@ def test_unwritable_cache_builds_in_a_temporary_directory(tmp_path, monkeypatch,
 
 @needs_plugin
 def test_read_only_cache_with_a_damaged_plugin(good_library, tmp_path, monkeypatch):
-    cache = tmp_path / "cache"
-    _forget(monkeypatch, cache)
-    _make_unwritable("read-only", cache, monkeypatch)
+    cache = _unwritable_cache("read-only", tmp_path, monkeypatch)
     name, good = good_library
     _damage(cache / "lammps" / name, good, "truncated")
     with pytest.warns(RuntimeWarning, match="cannot be written"):
@@ -563,9 +567,7 @@ def test_read_only_cache_with_a_damaged_plugin(good_library, tmp_path, monkeypat
 
 @needs_plugin
 def test_read_only_cache_with_a_valid_plugin_is_just_used(good_library, tmp_path, monkeypatch):
-    cache = tmp_path / "cache"
-    _forget(monkeypatch, cache)
-    _make_unwritable("read-only", cache, monkeypatch)
+    cache = _unwritable_cache("read-only", tmp_path, monkeypatch)
     name, good = good_library
     (cache / "lammps" / name).write_bytes(good)
     digest = f"{hashlib.sha256(good).hexdigest()}  {name}\n"
@@ -577,9 +579,7 @@ def test_read_only_cache_with_a_valid_plugin_is_just_used(good_library, tmp_path
 
 
 def test_unwritable_cache_without_a_working_compiler(tmp_path, monkeypatch):
-    cache = tmp_path / "cache"
-    _forget(monkeypatch, cache)
-    _make_unwritable("file-as-cache", cache, monkeypatch)
+    _unwritable_cache("file-as-cache", tmp_path, monkeypatch)
     false = shutil.which("false")
     if false:  # the cache is tried, then the temporary directory; then the table
         with warnings.catch_warnings():

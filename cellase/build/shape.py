@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import GeometryError
-from ..materials import Parameters
+from ..materials import SIZE_RULES, Parameters
 from .geometry import (
     Ellipse,
     convex_hull,
@@ -41,12 +41,6 @@ MAX_POLYGON_ATTEMPTS = 10_000
 #: Draws of random nucleus axes/angle tried before a polygon is declared too
 #: small for the nucleus.
 MAX_NUCLEUS_ATTEMPTS = 50
-
-#: How a random polygon gets its size (``membrane.size_rule``): ``"area"`` scales
-#: the drawn shape to an area uniform in ``membrane.cell_area_range`` (the
-#: default: the reference's ≈ 0.04 FA/µm², SPEC §1); ``"box"`` keeps the six
-#: uniform points in the ``polygon_box`` box as drawn (the literal rule).
-SIZE_RULES = ("area", "box")
 
 
 def draw_polygon(params: Parameters, rng: np.random.Generator) -> NDArray[np.float64] | None:

@@ -296,20 +296,14 @@ class TFMTable:
         return f"TFMTable({len(self.rows)} rows, load cases {self.area_strains})"
 
 
-#: The measures a study summary compares with its control: (key, name of the change).
+#: The measures a study summary compares with its control: (key, name of the change,
+#: column label).
 STUDY_MEASURES = (
-    ("delta_eps_A", "relative"),
-    ("delta_eps_A_direct", "relative_direct"),
-    ("delta_eps_A_robust", "relative_robust"),
-    ("delta_eps_A_robust_direct", "relative_robust_direct"),
+    ("delta_eps_A", "relative", "Δε_A images"),
+    ("delta_eps_A_direct", "relative_direct", "Δε_A direct"),
+    ("delta_eps_A_robust", "relative_robust", "robust images"),
+    ("delta_eps_A_robust_direct", "relative_robust_direct", "robust direct"),
 )
-#: Column labels of the measures.
-MEASURE_LABELS = {
-    "delta_eps_A": "Δε_A images",
-    "delta_eps_A_direct": "Δε_A direct",
-    "delta_eps_A_robust": "robust images",
-    "delta_eps_A_robust_direct": "robust direct",
-}
 
 
 def _paired(runs, key: str, variant: str, control: str, eps: float) -> PairedChange:
@@ -369,13 +363,13 @@ class StudySummary:
                 if not sel:
                     continue
                 row = {"variant": v, "area_strain": eps, "n": len(sel)}
-                for key in (*(k for k, _ in STUDY_MEASURES), "mean_fa_force"):
+                for key in (*(k for k, _, _ in STUDY_MEASURES), "mean_fa_force"):
                     row[key], row[key + "_sem"] = mean_sem([r[key] for r in sel])
                 rows.append(row)
         ctrl = {r["area_strain"]: r for r in rows if r["variant"] == control}
         for row in rows:
             c = ctrl.get(row["area_strain"])
-            for key, rel in STUDY_MEASURES:
+            for key, rel, _ in STUDY_MEASURES:
                 row[rel] = row[key] / c[key] - 1.0 if c and c[key] else math.nan
                 pc = _paired(runs, key, row["variant"], control, row["area_strain"])
                 row[rel + "_low"], row[rel + "_high"] = pc.low, pc.high
@@ -389,11 +383,7 @@ class StudySummary:
 
     def measures(self) -> list[tuple[str, str, str]]:
         """The measures with values: (key, change key, label) of :data:`STUDY_MEASURES`."""
-        return [
-            (key, rel, MEASURE_LABELS[key])
-            for key, rel in STUDY_MEASURES
-            if any(np.isfinite(r[key]) for r in self.rows)
-        ]
+        return [m for m in STUDY_MEASURES if any(np.isfinite(r[m[0]]) for r in self.rows)]
 
     def table(self) -> str:
         """The summary as a Markdown table (changes with their paired 95 % interval).
@@ -443,7 +433,7 @@ class StudySummary:
         The largest :meth:`PairedChange.cells_to_resolve` over the variants and
         load cases, at the spread of the per-cell changes seen in this study.
         """
-        rel = dict(STUDY_MEASURES)[key]
+        rel = next(r for k, r, _ in STUDY_MEASURES if k == key)
         need = [
             PairedChange(
                 r["n"], r[rel], r[rel + "_low"], r[rel + "_high"], r[rel + "_sd"]
