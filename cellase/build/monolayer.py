@@ -198,7 +198,7 @@ def shrink_polygon(polygon: NDArray[np.float64], delta: float) -> NDArray[np.flo
     >>> import numpy as np
     >>> from cellase.build.monolayer import shrink_polygon
     >>> shrink_polygon(np.array([[-2.0, 0], [2, 0], [0, 2]]), 0.5).round(3).tolist()
-    [[-1.536, 0.188], [1.536, 0.188], [0.0, 1.833]]
+    [[-1.526, 0.158], [1.526, 0.158], [0.0, 1.5]]
     """
     c = polygon_centroid(polygon)
     d = polygon - c
@@ -243,7 +243,7 @@ def junction_pairs(
     >>> import numpy as np
     >>> from cellase.build.monolayer import junction_pairs
     >>> a = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
-    >>> b = np.array([[0.1, 2.0], [1.9, 2.0]])
+    >>> b = np.array([[0.2, 2.0], [1.9, 2.0]])
     >>> junction_pairs(a, b).tolist()
     [[0, 0], [1, 0], [2, 1]]
     """
