@@ -21,7 +21,15 @@ state (:mod:`cellase.substrate`).
     network's sparse Hessian plus the substrate's dense condensed FA
     stiffness in the FA rows (``SumCalculator`` of
     :class:`~cellase.calculators.NetworkCalculator` and
-    :class:`~cellase.substrate.SubstrateCalculator`). A nonlinear substrate
+    :class:`~cellase.substrate.SubstrateCalculator`), each coupled step
+    followed by a relaxation of the interior with the FAs held (the
+    network's own Newton with its local refinement, to
+    :data:`INTERIOR_ETA` × the FA residual). Both lower the same total energy
+    (block descent), so the minimum is the monolithic one; but the slow,
+    local buckling of the soft membrane is relaxed with the network's cheap
+    factorisations instead of costing a factorisation with the dense FA block
+    per step: 5–10 coupled steps instead of 26–120 (``benchmarks/README.md``,
+    "Interactive speed"). A nonlinear substrate
     (the neo-Hookean :class:`~cellase.substrate.FEBlock`) is replaced by its
     quadratic model about the current FA displacements (force and tangent
     there), the coupled problem is solved with it, and the substrate is
@@ -326,31 +334,53 @@ def _result(work, sub, fa, method, area_strain, history, its, t0, tol, damping=0
 # -- monolithic ------------------------------------------------------------------------------
 
 
-def _monolithic_inner(work, sub, fa, tol, steps, history, logfile) -> int:
-    """Newton on network + (linear) substrate; appends R_cell per step to history."""
-    net = NetworkCalculator(activated=True)
-    work.calc = SumCalculator([net, SubstrateCalculator(sub)])
+#: The interior relaxations of the monolithic solve (FAs held) stop at this fraction of
+#: the FA residual left by the coupled step before them (module docstring).
+INTERIOR_ETA = 0.1
+
+
+def _monolithic_inner(work, sub, fa, tol, steps, history, logfile) -> tuple[int, int]:
+    """Newton on network + (linear) substrate; R_cell appended to history per coupled step.
+
+    Each coupled Newton step (the network's sparse Hessian plus the dense FA
+    block) is followed by a relaxation of the interior with the FAs held
+    (the network's own Newton, with its local refinement) to
+    :data:`INTERIOR_ETA` times the FA residual: both lower the total energy,
+    and the interior, where the slow buckling of the soft membrane lives, no
+    longer costs a factorisation with the dense block per step. Returns
+    (coupled steps, interior Newton steps).
+    """
+    work.calc = SumCalculator([NetworkCalculator(activated=True), SubstrateCalculator(sub)])
     work.set_constraint()
-    opt = Newton(work, logfile=logfile, norm="l2")
-
-    def record():
+    inner = work.copy()
+    inner.set_constraint(FixAtoms(indices=fa))
+    inner.calc = NetworkCalculator(activated=True)
+    coupled = Newton(work, logfile=logfile, norm="l2")
+    interior = Newton(inner, logfile=None, norm="l2")
+    f = work.get_forces()[:, :2]
+    history.append(float(np.linalg.norm(f[fa])))
+    while float(np.linalg.norm(f)) >= tol and coupled.nsteps < steps:
+        coupled.run(fmax=tol, steps=1)
         f = work.get_forces()[:, :2]
+        if float(np.linalg.norm(f)) >= tol:
+            inner.set_positions(work.positions, apply_constraint=False)
+            r_fa = float(np.linalg.norm(f[fa]))
+            interior.run(fmax=max(INTERIOR_ETA * r_fa, 0.1 * tol), steps=1000)
+            work.set_positions(inner.positions, apply_constraint=False)
+            f = work.get_forces()[:, :2]
         history.append(float(np.linalg.norm(f[fa])))
-
-    opt.attach(record, interval=1)
-    opt.run(fmax=tol, steps=steps)
-    return int(opt.nsteps)
+    return int(coupled.nsteps), int(interior.nsteps)
 
 
 def _monolithic(work, sub, fa, tol, max_iter, logfile):
     history = _Trace()
     if sub.linear:
-        its = _monolithic_inner(work, sub, fa, tol, max_iter, history, logfile)
-        return its, history, {}
+        its, n_interior = _monolithic_inner(work, sub, fa, tol, max_iter, history, logfile)
+        return its, history, {"interior_newton_steps": n_interior}
     # nonlinear substrate: outer Newton on the FA balance, substrate re-linearised each time
     outer = 0
     u = work.positions[fa, :2] - sub.reference_positions
-    inner_total = 0
+    inner_total = interior_total = 0
     net = NetworkCalculator(activated=True)
     while True:
         f_c, res_net, _ = _fa_forces(net, work, fa)
@@ -359,10 +389,16 @@ def _monolithic(work, sub, fa, tol, max_iter, logfile):
         if (r < tol and res_net < tol) or outer >= max_iter:
             break
         lin = LinearizedSubstrate(sub, u)
-        inner_total += _monolithic_inner(work, lin, fa, 0.1 * tol, 1000, [], logfile)
+        its, n_interior = _monolithic_inner(work, lin, fa, 0.1 * tol, 1000, [], logfile)
+        inner_total += its
+        interior_total += n_interior
         u = work.positions[fa, :2] - sub.reference_positions
         outer += 1
-    return outer, history, {"inner_newton_steps": inner_total}
+    return (
+        outer,
+        history,
+        {"inner_newton_steps": inner_total, "interior_newton_steps": interior_total},
+    )
 
 
 # -- the reference LM scheme ----------------------------------------------------------------

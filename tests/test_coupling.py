@@ -52,6 +52,36 @@ def test_monolithic_balance(cell, layer_runs, eps):
     assert np.abs(res.fa_forces_substrate.sum(axis=0)).max() < 1e-6
 
 
+@pytest.mark.parametrize("eps", [0.0, 0.1])
+def test_interior_relaxations_keep_the_monolithic_equilibrium(cell, layer_runs, eps):
+    """The coupled steps with interior relaxations end where one plain coupled Newton ends.
+
+    The plain one: cellase's Newton on network + substrate from the same rigid
+    start, all nodes free, no interior relaxations (the solver before 0.3).
+    """
+    from ase.calculators.mixing import SumCalculator
+
+    from cellase.calculators import NetworkCalculator
+    from cellase.optimize import Newton
+    from cellase.substrate import SubstrateCalculator
+
+    res = layer_runs[eps]
+    rigid = cellase.relax(cell, eps, fmax=1e-7, warn=False)
+    work = rigid.atoms.copy()
+    work.set_constraint()
+    work.calc = SumCalculator(
+        [NetworkCalculator(activated=True), SubstrateCalculator(res.substrate)]
+    )
+    assert Newton(work, logfile=None, norm="l2").run(fmax=1e-9, steps=1000)
+    f_c = NetworkCalculator(activated=True).get_forces(work)[res.fa_indices, :2]
+    np.testing.assert_allclose(res.fa_forces_cell, f_c, atol=1e-6)
+    u = work.positions[res.fa_indices, :2] - res.substrate.reference_positions
+    np.testing.assert_allclose(res.fa_displacements, u, atol=1e-7)
+    # far fewer coupled steps than the plain Newton's (26-120 on default cells)
+    assert res.iterations <= 15
+    assert res.extra["interior_newton_steps"] >= 1
+
+
 def test_surface_field_of_the_result(layer_runs):
     res = layer_runs[0.1]
     pts = res.substrate.positions[:3]
