@@ -98,7 +98,7 @@ from .checks import check_tolerance
 from .errors import ConvergenceError, ParameterError, TopologyError
 from .linalg import factorize
 from .optimize import CHOLMOD_MODE, Newton
-from .relaxation import fa_stretch, relax
+from .relaxation import RelaxResult, fa_stretch, relax
 from .substrate.base import BoundSubstrate, SubstrateModel, first_moment
 from .substrate.calculator import SubstrateCalculator
 from .substrate.linearized import LinearizedSubstrate
@@ -159,6 +159,10 @@ class CoupledResult:
     history_time : list of float
         Seconds since the call began at each history entry (the set-up —
         the rigid relaxation and binding the substrate — comes first).
+    start : RelaxResult
+        The uncoupled start (the cell relaxed on its FAs held at λX), to pass
+        as ``couple(..., start=)`` for another method on the same cell and
+        load case.
     extra : dict
         Method details: ``inner_newton_steps`` of the nonlinear monolithic
         path; for LM ``jacobian``, ``search``, ``relaxations`` (cell
@@ -186,6 +190,7 @@ class CoupledResult:
     damping: float = 0.0
     history_time: list[float] = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    start: RelaxResult | None = field(default=None, repr=False)
 
     def __repr__(self) -> str:
         return (
@@ -288,6 +293,27 @@ def _bind(
             )
         orientations = rigid_forces
     return substrate.bind(ref, orientations, area_strain)
+
+
+def _check_start(start, cell: Atoms, area_strain: float) -> RelaxResult:
+    """A given uncoupled start, checked against the cell and the load case."""
+    if not isinstance(start, RelaxResult):
+        raise ParameterError(
+            "start must be the RelaxResult of relax(cell, area_strain), "
+            f"not {type(start).__name__}"
+        )
+    fa = np.flatnonzero(cell.arrays["fa"])
+    same = len(start.atoms) == len(cell) and np.array_equal(start.fa_indices, fa)
+    if not same or not np.array_equal(start.atoms.arrays["reference"], cell.arrays["reference"]):
+        raise ParameterError(
+            f"start relaxes another network ({len(start.atoms)} nodes, {len(start.fa_indices)} "
+            f"FAs) than the cell ({len(cell)} nodes, {len(fa)} FAs)"
+        )
+    if start.area_strain != float(area_strain):
+        raise ParameterError(
+            f"start was relaxed at area_strain = {start.area_strain:g}, not {area_strain:g}"
+        )
+    return start
 
 
 def _fa_forces(net: NetworkCalculator, atoms: Atoms, fa: NDArray) -> tuple[NDArray, float, float]:
@@ -569,6 +595,7 @@ def couple(
     search: str = "subspace",
     logfile: str | None = None,
     raise_on_failure: bool = False,
+    start: RelaxResult | None = None,
 ) -> CoupledResult:
     """Relax a cell on a deformable substrate: the FA force balance of SPEC §6.
 
@@ -618,6 +645,11 @@ def couple(
     raise_on_failure : bool
         Raise :class:`~cellase.errors.ConvergenceError` when R_cell ≥ tol
         (monolithic only; LM is expected to stop short).
+    start : RelaxResult, optional
+        The uncoupled start, ``relax(cell, area_strain, fmax=0.1 * tol)``,
+        when the caller has it already (e.g. from an earlier call on the same
+        cell and load case with another method: :attr:`CoupledResult.start`);
+        default: computed here.
 
     Returns
     -------
@@ -654,7 +686,10 @@ def couple(
     # both methods start from the cell relaxed on its FAs at λX (the uncoupled problem), aimed
     # at 0.1 tol; a start that stalls short of that (Newton can cycle near 1e-7 nN on bonds at
     # the law's kink) is still a good start as long as it is within the coupled tolerance
-    rigid = relax(cell, area_strain, fmax=0.1 * tol, warn=False)
+    if start is None:
+        rigid = relax(cell, area_strain, fmax=0.1 * tol, warn=False)
+    else:
+        rigid = _check_start(start, cell, area_strain)
     if not rigid.residual < tol:
         raise ConvergenceError(
             f"couple: the uncoupled start (relax on the held FAs) stopped after "
@@ -673,6 +708,7 @@ def couple(
         its, history, extra = _lm(work, sub, fa, tol, cap, damping, jacobian, fd_step, search)
         damp = damping
     res = _result(work, sub, fa, method, area_strain, history, its, t0, tol, damp, **extra)
+    res.start = rigid
     if method == "monolithic" and not res.converged and raise_on_failure:
         raise ConvergenceError(
             f"couple(method='monolithic') stopped after {its} iterations at R_cell = "

@@ -82,6 +82,21 @@ def test_interior_relaxations_keep_the_monolithic_equilibrium(cell, layer_runs, 
     assert res.extra["interior_newton_steps"] >= 1
 
 
+def test_a_given_start_and_bound_substrate_are_reused(cell, layer_runs):
+    """couple(start=, bound substrate) skips the rigid relaxation and binding, same result."""
+    res = layer_runs[0.1]
+    again = cellase.couple(cell, res.substrate, 0.1, start=res.start)
+    assert again.start is res.start and again.substrate is res.substrate
+    np.testing.assert_array_equal(again.fa_forces_cell, res.fa_forces_cell)
+    with pytest.raises(ParameterError, match="relaxed at area_strain = 0.1, not 0"):
+        cellase.couple(cell, Layer(), 0.0, start=res.start)
+    other = cellase.build.endothelial_cell(params=SMALL, seed=3)
+    with pytest.raises(ParameterError, match="another network"):
+        cellase.couple(other, Layer(), 0.1, start=res.start)
+    with pytest.raises(ParameterError, match="RelaxResult"):
+        cellase.couple(cell, Layer(), 0.1, start=res)
+
+
 def test_surface_field_of_the_result(layer_runs):
     res = layer_runs[0.1]
     pts = res.substrate.positions[:3]

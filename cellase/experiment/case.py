@@ -282,7 +282,8 @@ def run_case(
         )
         t_couple = time.perf_counter() - t0
         t0 = time.perf_counter()
-        mono = couple(cell, substrate, area_strain=area_strain)
+        # the same uncoupled start and bound substrate: nothing computed twice
+        mono = couple(cell, coupled.substrate, area_strain=area_strain, start=coupled.start)
         direct = options.replace(images=False, traction=False, direct=True)
         exact = virtual_tfm(mono, direct, seed=seed).delta_eps_A_direct
         t_exact = time.perf_counter() - t0
