@@ -2,7 +2,9 @@
 
 ``cellase tfm [--input INPUT.toml]`` is the main job: random cells coupled to
 the substrate at 0 % and 10 % area strain, replayed through virtual TFM
-(:func:`cellase.tfm.run`). ``cellase relax [INPUT.toml]`` builds a cell
+(:func:`cellase.tfm.run`). ``cellase plot RESULTS.h5`` draws its figures
+from a results file (:func:`cellase.experiment.figures.write_figures`).
+``cellase relax [INPUT.toml]`` builds a cell
 from an input file (default: the shipped HUVEC input) — or a monolayer, if
 the input has a ``[monolayer]`` section like ``inputs/monolayer.toml`` —
 relaxes it under activation at the requested substrate area strains and
@@ -15,6 +17,8 @@ Examples
 
     $ cellase tfm --cells 5 --seed 0 --out results.h5
     $ cellase tfm --input inputs/huvec.toml --cells 2 --no-images --substrate halfspace
+    $ cellase tfm --cells 10 --figures summary
+    $ cellase plot results.h5 --which cells --cells 0,2 --out figs
     $ cellase study inputs/study.toml --out study.h5 --workers 2
     $ cellase relax inputs/huvec.toml --seed 1 --area-strain 0 0.1 --out relaxed
     $ cellase relax inputs/monolayer.toml --set n_cells=20 --set area=98520 --fixed-edge
@@ -130,7 +134,10 @@ def _cmd_relax(args: argparse.Namespace) -> int:
 
 
 def _cmd_tfm(args: argparse.Namespace) -> int:
+    from .experiment.figures import figure_kinds
     from .tfm import run
+
+    figure_kinds(args.figures, "--figures")  # checked before any work
 
     table = run(
         args.input,
@@ -146,7 +153,8 @@ def _cmd_tfm(args: argparse.Namespace) -> int:
         method=args.method,
         protocol=args.protocol,
         overrides=_parse_set(args.set),
-        figures=not args.no_figures,
+        figures=args.figures != "none",
+        which_figures=args.figures,
         workers=args.workers,
         overwrite=args.overwrite,
         progress=not args.no_progress,
@@ -154,6 +162,42 @@ def _cmd_tfm(args: argparse.Namespace) -> int:
     # the reference protocol's LM state is unconverged by design (its 10 iterations)
     done = args.protocol == "reference" or all(r.converged for r in table.rows)
     return 0 if done else 3
+
+
+def _parse_cells(text: str | None) -> list[int] | None:
+    """``--cells 0,2`` → [0, 2]."""
+    if text is None:
+        return None
+    try:
+        cells = [int(c) for c in text.split(",") if c.strip()]
+    except ValueError:
+        cells = []
+    if not cells:
+        raise CellaseError(
+            f"--cells expects cell numbers separated by commas (e.g. 0,2), got {text!r}"
+        )
+    return cells
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from .experiment.figures import default_folder, figure_kinds, write_figures
+
+    kinds = figure_kinds(args.which, "--which")
+    cells = _parse_cells(args.cells)
+    if cells is not None and "cells" not in kinds:
+        raise CellaseError(
+            f"--cells {args.cells} selects cell figures; --which {args.which} "
+            "draws none (add cells to --which)"
+        )
+    folder = Path(args.out) if args.out else default_folder(args.results)
+    written = write_figures(args.results, folder, which=kinds, cells=cells)
+    if written:
+        print(f"written: {len(written)} figures in {folder}/")
+        for p in written:
+            print(f"  {p.name}")
+    else:
+        print(f"{args.results}: nothing to draw (--which {args.which})")
+    return 0
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
@@ -264,7 +308,22 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--no-direct", action="store_true", help="skip the direct Δε_A")
     p.add_argument("--no-traction", action="store_true", help="skip the FTTC traction recovery")
-    p.add_argument("--no-figures", action="store_true", help="write no figures")
+    p.add_argument(
+        "--figures",
+        default="summary",
+        metavar="WHICH",
+        help="figures in <out stem>_figures/: summary (default: fa_forces.png, "
+        "delta_eps_A.png, about a second), all (also cell_NNN.png per cell, a few seconds "
+        "each), none, or kinds cells, fa_forces, delta_eps_A (comma-separated); "
+        "`cellase plot` draws any of them later from the file",
+    )
+    p.add_argument(
+        "--no-figures",
+        dest="figures",
+        action="store_const",
+        const="none",
+        help="write no figures (the same as --figures none)",
+    )
     p.add_argument(
         "--set",
         action="append",
@@ -284,6 +343,33 @@ def build_parser() -> argparse.ArgumentParser:
         "--scheduler", default=None, help="Dask scheduler address, e.g. tcp://host:8786"
     )
     p.set_defaults(func=_cmd_study)
+    p = sub.add_parser(
+        "plot",
+        help="draw the figures of a `cellase tfm` results file (the file is only read)",
+        description="Draw the figures of a main-job results file (cellase tfm --out) from "
+        "the file alone; unfinished cases are left out. The file is only read.",
+    )
+    p.add_argument("results", help="a cellase tfm results file, e.g. results.h5")
+    p.add_argument(
+        "--out",
+        default=None,
+        metavar="FOLDER",
+        help="folder for the figures (default: <results stem>_figures/ beside the file)",
+    )
+    p.add_argument(
+        "--which",
+        default="all",
+        help="all (default), summary (fa_forces.png, delta_eps_A.png), none, or kinds "
+        "cells, fa_forces, delta_eps_A (comma-separated)",
+    )
+    p.add_argument(
+        "--cells",
+        default=None,
+        metavar="LIST",
+        help="only these cells' cell_NNN.png, e.g. 0,2 (default: every cell; the "
+        "summaries always pool all cells)",
+    )
+    p.set_defaults(func=_cmd_plot)
     p = sub.add_parser("relax", help="build a cell or monolayer from an input file and relax it")
     p.add_argument(
         "input",

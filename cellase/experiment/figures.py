@@ -1,34 +1,214 @@
 """Figures of a main-job results file (``cellase tfm``), drawn from the HDF5 alone.
 
-The layout read here is :mod:`cellase.experiment.store`'s.
+The layout read here is :mod:`cellase.experiment.store`'s. The main job calls
+:func:`write_figures` when it has finished; ``cellase plot results.h5`` calls
+it on any finished (or partly finished) results file later.
 
-:func:`write_figures` writes, in a folder:
+:func:`write_figures` writes, in a folder, the figures asked for by ``which``
+(:data:`FIGURE_KINDS`, or one of the sets of :data:`FIGURE_SETS`):
 
-* ``cell_NNN.png`` per cell, one row per load case: the relaxed network over
-  its reference outline; a marker overlay (reference → deformed, 16 µm
-  around the FA that moved most); the area-strain map from the images and
-  the directly projected one, each with the region under the cell (``//``)
-  and its vicinity (``\\\\``) hatched; the 4-bin histograms of both regions
-  with the values the rule took;
-* ``fa_forces.png``: the FA-force histogram per load case, all cells pooled;
-* ``delta_eps_A.png``: Δε_A per cell from the images (with the spread over
-  marker sets) and direct, per load case.
+* ``cells`` — ``cell_NNN.png`` per cell, one row per load case: the relaxed
+  network over its reference outline; a marker overlay (reference →
+  deformed, 16 µm around the FA that moved most); the area-strain map from
+  the images and the directly projected one, each with the region under the
+  cell (``//``) and its vicinity (``\\\\``) hatched; the 4-bin histograms of
+  both regions with the values the rule took;
+* ``fa_forces`` — ``fa_forces.png``: the FA-force histogram per load case,
+  all cells pooled;
+* ``delta_eps_A`` — ``delta_eps_A.png``: Δε_A per cell from the images (with
+  the spread over marker sets) and direct, per load case.
+
+Cost: about 1.5 s of CPU per cell figure (two load cases), ~1 s for both
+summaries; the 7 figures of the default job take about 60 % of the CPU time
+and 55 % of the wall time of the first version, which used constrained layout
+and ``bbox_inches="tight"``. Here every figure is a plain
+:class:`~matplotlib.figure.Figure` (no pyplot state) on a fixed grid, so it is
+laid out without measuring its texts and drawn once, at save; each dataset is
+read once; the PNGs are written with zlib level 3 (PIL's default is 6: half
+the encoding time, files a few % larger). What is left is matplotlib's own
+cost per Axes, tick and text. ``which="summary"`` skips the per-cell figures.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from ..errors import FileFormatError
-from .store import FORMATS
+from ..errors import FileFormatError, ParameterError
+from .store import FORMAT_VERSION, FORMATS
 
-__all__ = ["write_figures"]
+__all__ = ["FIGURE_KINDS", "FIGURE_SETS", "default_folder", "figure_kinds", "write_figures"]
+
+#: The figures :func:`write_figures` can draw, in the order it draws them.
+FIGURE_KINDS = ("cells", "fa_forces", "delta_eps_A")
+
+#: Named sets of figures: ``all`` (the main job's default), ``summary`` (the two
+#: figures over all cells, about a second whatever the number of cells) and ``none``.
+FIGURE_SETS: dict[str, tuple[str, ...]] = {
+    "all": FIGURE_KINDS,
+    "summary": ("fa_forces", "delta_eps_A"),
+    "none": (),
+}
 
 _WINDOW_UM = 16.0
+_DPI = 150
+# zlib level 3 instead of PIL's 6: about half the encoding time, files ~4 % larger
+_PNG = {"pil_kwargs": {"compress_level": 3}}
+
+
+def figure_kinds(which: str | Iterable[str] = "all", name: str = "which") -> tuple[str, ...]:
+    """The figure kinds a choice names, checked.
+
+    Parameters
+    ----------
+    which : str or iterable of str
+        A set of :data:`FIGURE_SETS` (``"all"``, ``"summary"``, ``"none"``),
+        a kind of :data:`FIGURE_KINDS`, a comma-separated list of those
+        (``"cells,fa_forces"``), or a sequence of them.
+    name : str
+        What the choice is called in an error message (``"--figures"``, ...).
+
+    Returns
+    -------
+    tuple of str
+        The kinds, each once, in :data:`FIGURE_KINDS` order.
+
+    Raises
+    ------
+    ParameterError
+        A name that is neither a set nor a kind.
+
+    Examples
+    --------
+    >>> figure_kinds("summary")
+    ('fa_forces', 'delta_eps_A')
+    >>> figure_kinds("delta_eps_A,cells")
+    ('cells', 'delta_eps_A')
+    >>> figure_kinds(["none"])
+    ()
+    """
+    names = which.split(",") if isinstance(which, str) else list(which)
+    chosen: set[str] = set()
+    for raw in names:
+        word = str(raw).strip()
+        if word in FIGURE_SETS:
+            chosen.update(FIGURE_SETS[word])
+        elif word in FIGURE_KINDS:
+            chosen.add(word)
+        else:
+            raise ParameterError(
+                f"{name} = {word!r}: expected one of {', '.join(FIGURE_SETS)}, or figures "
+                f"{', '.join(FIGURE_KINDS)} (comma-separated)"
+            )
+    return tuple(k for k in FIGURE_KINDS if k in chosen)
+
+
+def default_folder(path: str | os.PathLike) -> Path:
+    """Where the figures of a results file go by default: ``<stem>_figures/`` beside it.
+
+    Examples
+    --------
+    >>> default_folder("runs/results.h5").as_posix()
+    'runs/results_figures'
+    """
+    p = Path(os.fspath(path))
+    return p.with_name(p.stem + "_figures")
+
+
+def _open(path: Path) -> h5py.File:
+    """The results file, read-only, or a specific error naming it (it stays untouched)."""
+    fmt, what = FORMATS["tfm"]
+    if not path.exists():
+        raise FileFormatError(f"{path}: no such file (expected {what})")
+    if path.is_dir():
+        raise FileFormatError(f"{path} is a directory, not {what}")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        if "lock" in str(exc).lower():  # HDF5's file locking: another process writes it
+            raise FileFormatError(
+                f"{path} is open for writing in another process (a running `cellase tfm`?); "
+                f"draw its figures when that has finished ({exc})"
+            ) from None
+        raise FileFormatError(f"{path} is not {what}: it cannot be read as HDF5 ({exc})") from None
+    from ..io.integrity import read_errors
+
+    try:
+        with read_errors(path):
+            found = f.attrs.get("format")
+            found = found.decode() if isinstance(found, bytes) else found
+            version = int(f.attrs.get("format_version", 0))
+    except FileFormatError:
+        f.close()
+        raise
+    why = None
+    if found == FORMATS["study"][0]:
+        why = (
+            f"{path} holds {FORMATS['study'][1]}, not {what}: these figures are the main "
+            f"job's (`cellase study` writes a study's figure, "
+            f"{path.with_suffix('')}_sensitivity.png, with the study)"
+        )
+    elif found is None:
+        why = f"{path} is not {what}: an HDF5 file without a cellase format attribute"
+    elif found != fmt:
+        why = f"{path} is not {what} (format attribute {found!r}, expected {fmt!r})"
+    elif version > FORMAT_VERSION:
+        why = (
+            f"{path} has format_version {version}, newer than this cellase reads "
+            f"({FORMAT_VERSION})"
+        )
+    if why is not None:
+        f.close()
+        raise FileFormatError(why)
+    return f
+
+
+def _complete(g) -> bool:
+    return isinstance(g, h5py.Group) and bool(g.attrs.get("complete", False))
+
+
+def _cases(cg: h5py.Group) -> list[h5py.Group]:
+    """The finished load cases of a cell group, by area strain."""
+    cases = [g for name, g in cg.items() if name.startswith("area_strain_") and _complete(g)]
+    return sorted(cases, key=lambda g: float(g.attrs["area_strain"]))
+
+
+def _cell_groups(f: h5py.File) -> dict[int, h5py.Group]:
+    """Cell number → cell group, of the cells with a finished case."""
+    from ..io.integrity import read_errors
+
+    with read_errors(f.filename):
+        names = sorted(k for k in f if k.startswith("cell_"))
+        groups = {
+            int(f[n].attrs["cell"]): f[n]
+            for n in names
+            if isinstance(f[n], h5py.Group) and _cases(f[n])
+        }
+    return dict(sorted(groups.items()))
+
+
+def _select(groups: dict[int, h5py.Group], cells: Sequence[int] | None, path: Path):
+    """The groups of ``cells`` (default: all), checked against the file's."""
+    if cells is None:
+        return list(groups.values())
+    if isinstance(cells, str) or not isinstance(cells, Sequence | np.ndarray):
+        raise ParameterError(f"cells = {cells!r}: expected a sequence of cell numbers")
+    if not len(cells):
+        raise ParameterError("cells = []: name at least one cell (or None: every cell)")
+    wanted: list[h5py.Group] = []
+    for c in cells:
+        if isinstance(c, bool) or not isinstance(c, int | np.integer):
+            raise ParameterError(f"cells: {c!r} is not a cell number")
+        if int(c) not in groups:
+            have = ", ".join(map(str, groups)) or "none"
+            raise ParameterError(f"cell {c} is not in {path} (cells with a finished case: {have})")
+        if groups[int(c)] not in wanted:
+            wanted.append(groups[int(c)])
+    return wanted
 
 
 def _extent(maps: h5py.Group) -> tuple[float, float, float, float]:
@@ -50,104 +230,147 @@ def _bins(g: h5py.Group, source: str) -> dict:
     return out
 
 
-def _cell_figure(cg: h5py.Group, path: Path) -> Path:
-    import matplotlib.pyplot as plt
+def _save(fig, path: Path, **kwargs) -> Path:
+    from ..plot import save_figure
 
+    kwargs.setdefault("bbox_inches", None)  # the layout is fixed: one draw, at save
+    return save_figure(fig, path, dpi=_DPI, **{**_PNG, **kwargs})
+
+
+def _read_case(cg: h5py.Group, g: h5py.Group) -> dict:
+    """Everything one row of a cell figure shows, read once from a finished case group."""
     from .. import io
-    from ..plot import plot_bins, plot_markers, plot_network, plot_strain_map, save_figure
 
-    cases = sorted(
-        (g for g in cg.values() if isinstance(g, h5py.Group) and g.attrs.get("complete", False)),
-        key=lambda g: float(g.attrs["area_strain"]),
+    eps = float(g.attrs["area_strain"])
+    maps = g["maps"]
+    case = {
+        "tag": f"cell {int(cg.attrs['cell'])}, ε_A = {eps:g}",
+        "network": io.read_group(g["relaxed"]),  # checked against its checksums
+        "extent": _extent(maps),
+        "outline": maps["outline"][()],
+        "vicinity": maps["vicinity"][()],
+        "fields": {n: maps[n][()] for n in ("strain_images", "strain_direct") if n in maps},
+        "bins": {**_bins(g, "images"), **_bins(g, "direct")},
+        "delta": (float(g["delta_eps_A"][()]), float(g["delta_eps_A_direct"][()])),
+        # the colour scale is centred on the far-field strain of the load case
+        "centre": eps,
+    }
+    if "strain_direct" in case["fields"]:
+        case["centre"] = float(np.median(case["fields"]["strain_direct"][maps["around"][()]]))
+    if "markers" in maps:
+        u = g["fa_displacements"][()]
+        x, y = g["fa_positions"][()][int(np.argmax(np.linalg.norm(u, axis=1)))]
+        h = _WINDOW_UM / 2
+        case["markers"] = (maps["markers"][()], maps["markers_deformed"][()])
+        case["window"] = (x - h, x + h, y - h, y + h)
+    return case
+
+
+def _case_row(case: dict, row) -> None:
+    """Draw one load case (:func:`_read_case`) into the five Axes of ``row``."""
+    from ..plot import plot_bins, plot_markers, plot_network, plot_strain_map
+
+    plot_network(
+        case["network"],
+        ax=row[0],
+        reference=True,
+        legend=False,
+        title=f"{case['tag']}: relaxed over reference",
     )
-    fig, axes = plt.subplots(
-        len(cases), 5, figsize=(27, 5.2 * len(cases)), squeeze=False, layout="constrained"
-    )
-    for row, g in zip(axes, cases, strict=True):
-        eps = float(g.attrs["area_strain"])
-        maps = g["maps"]
-        extent = _extent(maps)
-        outline, vicinity = maps["outline"][()], maps["vicinity"][()]
-        tag = f"cell {int(cg.attrs['cell'])}, ε_A = {eps:g}"
-        plot_network(
-            io.read_group(g["relaxed"]),
-            ax=row[0],
-            reference=True,
-            legend=False,
-            title=f"{tag}: relaxed over reference",
+    if "markers" in case:
+        plot_markers(
+            *case["markers"],
+            window=case["window"],
+            ax=row[1],
+            title="markers near the largest FA displacement",
         )
-        if "markers" in maps:
-            u = g["fa_displacements"][()]
-            centre = g["fa_positions"][()][int(np.argmax(np.linalg.norm(u, axis=1)))]
-            h = _WINDOW_UM / 2
-            plot_markers(
-                maps["markers"][()],
-                maps["markers_deformed"][()],
-                window=(centre[0] - h, centre[0] + h, centre[1] - h, centre[1] + h),
-                ax=row[1],
-                title="markers near the largest FA displacement",
+    else:
+        row[1].set_axis_off()
+    for ax, name, label in (
+        (row[2], "strain_images", "images (registration)"),
+        (row[3], "strain_direct", "direct (exact field, projected)"),
+    ):
+        if name in case["fields"]:
+            plot_strain_map(
+                case["fields"][name],
+                case["extent"],
+                case["outline"],
+                case["vicinity"],
+                ax=ax,
+                centre=case["centre"],
+                title=f"ε_A, {label}",
             )
         else:
-            row[1].set_axis_off()
-        # the colour scale is centred on the far-field strain of the load case
-        centre_eps = (
-            eps
-            if "strain_direct" not in maps
-            else float(np.median(maps["strain_direct"][()][maps["around"][()]]))
-        )
-        for ax, name, label in (
-            (row[2], "strain_images", "images (registration)"),
-            (row[3], "strain_direct", "direct (exact field, projected)"),
-        ):
-            if name in maps:
-                plot_strain_map(
-                    maps[name][()],
-                    extent,
-                    outline,
-                    vicinity,
-                    ax=ax,
-                    centre=centre_eps,
-                    title=f"ε_A, {label}",
-                )
-            else:
-                ax.set_axis_off()
-        bins = {**_bins(g, "images"), **_bins(g, "direct")}
-        if bins:
-            d = g["delta_eps_A"][()]
-            dd = g["delta_eps_A_direct"][()]
-            plot_bins(bins, ax=row[4], title=f"4 bins: Δε_A images {d:.4f}, direct {dd:.4f}")
-        else:
-            row[4].set_axis_off()
-    out = save_figure(fig, path)
-    plt.close(fig)
-    return out
+            ax.set_axis_off()
+    if case["bins"]:
+        d, dd = case["delta"]
+        plot_bins(case["bins"], ax=row[4], title=f"4 bins: Δε_A images {d:.4f}, direct {dd:.4f}")
+    else:
+        row[4].set_axis_off()
 
 
-def _summary_figures(f: h5py.File, folder: Path) -> list[Path]:
-    import matplotlib.pyplot as plt
+def _cell_figure(cg: h5py.Group, path: Path) -> Path:
+    from matplotlib.figure import Figure
 
-    from ..plot import plot_fa_force_histogram, save_figure
+    from ..io.integrity import read_errors
 
+    with read_errors(cg.file.filename, cg.name):
+        cases = [_read_case(cg, g) for g in _cases(cg)]
+    height = 5.2 * len(cases)
+    fig = Figure(figsize=(27, height), dpi=_DPI)
+    # a fixed grid with room for the tick labels, titles and colour bars (inches / size);
+    # the two maps are wider: their colour bars take a part of them
+    grid = fig.add_gridspec(
+        len(cases),
+        5,
+        width_ratios=(1.0, 1.0, 1.22, 1.22, 1.0),
+        left=0.7 / 27,
+        right=1 - 0.1 / 27,
+        bottom=0.6 / height,
+        top=1 - 0.35 / height,
+        wspace=0.26,
+        hspace=0.95 / 4.25,
+    )
+    for r, case in enumerate(cases):
+        _case_row(case, [fig.add_subplot(grid[r, c]) for c in range(5)])
+    return _save(fig, path)
+
+
+def _summary_data(f: h5py.File) -> tuple[dict[str, list], dict[float, list]]:
+    """FA forces per load case and (cell, Δε_A of each marker set, direct) per load case."""
     forces: dict[str, list] = {}
     delta: dict[float, list] = {}
-    for name in sorted(k for k in f if k.startswith("cell_")):
-        for g in f[name].values():
-            if not (isinstance(g, h5py.Group) and g.attrs.get("complete", False)):
-                continue
+    for cg in _cell_groups(f).values():
+        for g in _cases(cg):
             eps = float(g.attrs["area_strain"])
             forces.setdefault(f"ε_A = {eps:g}", []).append(g["fa_forces"][()])
             sets = g["delta_eps_A_sets"][()]
             delta.setdefault(eps, []).append(
-                (int(f[name].attrs["cell"]), sets, float(g["delta_eps_A_direct"][()]))
+                (int(cg.attrs["cell"]), sets, float(g["delta_eps_A_direct"][()]))
             )
-    written = []
-    fig, ax = plt.subplots(figsize=(6, 4))
+    return forces, delta
+
+
+def _fa_force_figure(forces: dict[str, list], path: Path) -> Path:
+    from matplotlib.figure import Figure
+
+    from ..plot import plot_fa_force_histogram
+
+    fig = Figure(figsize=(6, 4), dpi=_DPI)
     plot_fa_force_histogram(
-        {k: np.concatenate(v) for k, v in forces.items()}, ax=ax, title="FA forces, all cells"
+        {k: np.concatenate(v) for k, v in forces.items()},
+        ax=fig.add_subplot(),
+        title="FA forces, all cells",
     )
-    written.append(save_figure(fig, folder / "fa_forces.png"))
-    plt.close(fig)
-    fig, axes = plt.subplots(1, len(delta), figsize=(5 * len(delta), 4), squeeze=False)
+    return _save(fig, path, bbox_inches="tight")  # small: the second draw costs ~0.1 s
+
+
+def _delta_figure(delta: dict[float, list], path: Path) -> Path:
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(5 * len(delta), 4), dpi=_DPI)
+    # room between the panels for the y label of the next one (they overlapped before)
+    axes = fig.subplots(1, len(delta), squeeze=False, gridspec_kw={"wspace": 0.35})
     for ax, (eps, rows) in zip(axes[0], sorted(delta.items()), strict=True):
         cells = np.array([r[0] for r in rows])
         for c, sets, _ in rows:
@@ -166,26 +389,87 @@ def _summary_figures(f: h5py.File, folder: Path) -> list[Path]:
         ax.set_ylabel("Δε_A")
         ax.set_title(f"ε_A = {eps:g}")
         ax.legend(fontsize="small", frameon=False)
-    written.append(save_figure(fig, folder / "delta_eps_A.png"))
-    plt.close(fig)
-    return written
+    return _save(fig, path, bbox_inches="tight")
 
 
-def write_figures(path: str | os.PathLike, folder: str | os.PathLike) -> list[Path]:
+def write_figures(
+    path: str | os.PathLike,
+    folder: str | os.PathLike | None = None,
+    which: str | Iterable[str] = "all",
+    cells: Sequence[int] | None = None,
+) -> list[Path]:
     """Write the figures of a ``cellase tfm`` results file into ``folder``; return their paths.
+
+    The file is only read. Cells and load cases that are not finished are
+    left out (a partly finished file draws what it holds).
+
+    Parameters
+    ----------
+    path : path
+        A main-job results file (:func:`cellase.tfm.run`'s ``out``).
+    folder : path, optional
+        Where to write (created if needed); default ``<stem>_figures/``
+        beside ``path`` (:func:`default_folder`), as the main job does.
+    which : str or iterable of str
+        What to draw (:func:`figure_kinds`): ``"all"`` (default: the per-cell
+        figures and both summaries), ``"summary"`` (``fa_forces.png`` and
+        ``delta_eps_A.png``), ``"none"``, or kinds of :data:`FIGURE_KINDS`.
+    cells : sequence of int, optional
+        Only these cells' ``cell_NNN.png`` (default: every cell). The summary
+        figures always pool all cells of the file.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files written: the cell figures by cell, then the summaries.
 
     Raises
     ------
     FileFormatError
-        ``path`` is not a ``cellase tfm`` results file.
+        ``path`` is missing or not a ``cellase tfm`` results file (a study
+        file, another HDF5 file, not HDF5), or it holds no finished case.
+    ParameterError
+        An unknown ``which``, or a cell that is not in the file.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> write_figures(pathlib.Path(tempfile.mkdtemp()) / "missing.h5")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    cellase.errors.FileFormatError: ...missing.h5: no such file (expected a cellase tfm ...)
+
+    On a finished main job (``cellase tfm --out results.h5``)::
+
+        write_figures("results.h5", which="summary")       # fa_forces.png, delta_eps_A.png
+        write_figures("results.h5", "figs", which="cells", cells=[0, 2])
     """
-    out = Path(os.fspath(folder))
-    out.mkdir(parents=True, exist_ok=True)
-    written = []
-    with h5py.File(os.fspath(path), "r") as f:
-        if f.attrs.get("format") != FORMATS["tfm"][0]:
-            raise FileFormatError(f"{path} is not a cellase tfm results file")
-        for name in sorted(k for k in f if k.startswith("cell_")):
-            written.append(_cell_figure(f[name], out / f"{name}.png"))
-        written += _summary_figures(f, out)
+    from ..io.integrity import read_errors
+
+    kinds = figure_kinds(which)
+    if cells is not None and "cells" not in kinds:
+        raise ParameterError(
+            f"cells = {cells!r} selects cell figures, but which = {which!r} draws none"
+        )
+    p = Path(os.fspath(path))
+    out = default_folder(p) if folder is None else Path(os.fspath(folder))
+    written: list[Path] = []
+    with _open(p) as f:
+        groups = _cell_groups(f)
+        if not groups:
+            raise FileFormatError(f"{p} holds no finished case to draw")
+        chosen = _select(groups, cells, p)
+        if not kinds:
+            return written
+        out.mkdir(parents=True, exist_ok=True)  # only once the file is known good
+        if "cells" in kinds:
+            for g in chosen:
+                written.append(_cell_figure(g, out / f"{g.name.rsplit('/', 1)[-1]}.png"))
+        if "fa_forces" in kinds or "delta_eps_A" in kinds:
+            with read_errors(p):
+                forces, delta = _summary_data(f)
+            if "fa_forces" in kinds:
+                written.append(_fa_force_figure(forces, out / "fa_forces.png"))
+            if "delta_eps_A" in kinds:
+                written.append(_delta_figure(delta, out / "delta_eps_A.png"))
     return written

@@ -69,6 +69,7 @@ def run(
     overrides: dict | None = None,
     tfm_options: Mapping | TFMOptions | None = None,
     figures: bool | str | os.PathLike = True,
+    which_figures: str | Sequence[str] = "summary",
     workers: int | None = None,
     overwrite: bool = False,
     progress: bool = True,
@@ -116,7 +117,15 @@ def run(
         flags above), checked before any work.
     figures : bool or path
         Write the figures (next to ``out``, in ``<out stem>_figures/``, or in
-        the folder given); needs ``out``.
+        the folder given); needs ``out``. ``cellase plot`` (or
+        :func:`~cellase.experiment.figures.write_figures`) draws them later
+        from the file alone.
+    which_figures : str or sequence of str
+        Which figures (:func:`~cellase.experiment.figures.figure_kinds`):
+        ``"summary"`` (default: ``fa_forces.png`` and ``delta_eps_A.png``,
+        about a second), ``"all"`` (also ``cell_NNN.png`` per cell, about
+        1.5 s of CPU each: draw them on demand with ``cellase plot``),
+        ``"none"``, or kinds such as ``"cells,fa_forces"``.
     workers : int, optional
         Worker processes for the cases (default: the CPUs this process may
         use; 1 runs everything in this process). Results do not depend on it.
@@ -135,11 +144,13 @@ def run(
         A bad argument, or ``out`` exists and is not this job's file.
     """
     from ..materials import load_params
+    from .figures import figure_kinds
 
     cells = check_count(cells, "cells", 1)
     seed = check_count(seed, "seed", 0)
     eps_list = list(check_area_strains(area_strains))
     protocol, method = check_protocol(protocol, method)
+    kinds = figure_kinds(which_figures, "which_figures") if figures else ()
     if workers is not None:
         check_count(workers, "workers", 1)
     model = make_substrate(substrate)
@@ -217,16 +228,14 @@ def run(
     )
     for line in table.summary_lines():
         say(line)
-    if figures and path is not None:
-        from .figures import write_figures
+    if kinds and path is not None:
+        from .figures import default_folder, write_figures
 
-        folder = (
-            Path(os.fspath(figures))
-            if not isinstance(figures, bool)
-            else path.with_name(path.stem + "_figures")
-        )
-        written = write_figures(path, folder)
+        folder = default_folder(path) if isinstance(figures, bool) else Path(os.fspath(figures))
+        written = write_figures(path, folder, which=kinds)
         say(f"written: {path} and {len(written)} figures in {folder}/")
+        if "cells" not in kinds:
+            say(f"per-cell figures: cellase plot {path} [--cells 0,2]")
     elif path is not None:
         say(f"written: {path}")
     return table
