@@ -19,8 +19,20 @@ also relative to the least-squares projection of the exact field onto the
 same 8 × 8-interval basis (the best the basis can do; ratio 1 = as good as
 the projection). Printed as Markdown tables.
 
-``python benchmarks/registration.py`` takes ~6 min on one core;
-``--quick`` runs four rows once on a 400 × 400 image (~15 s).
+``--against DIR`` times another checkout's registration (``DIR/cellase``,
+e.g. a ``git worktree`` of an older commit) on the same images in the same
+process, the two alternating run by run, and prints its time, the ratio of
+the medians and its errors next to this checkout's; settings the other
+checkout does not have are marked n/a. (``PYTHONPATH=DIR python
+benchmarks/registration.py`` runs the other checkout alone; the row labels
+describe this script's checkout, the iterations column shows the levels
+each code ran.)
+
+``python benchmarks/registration.py`` takes ~4 min on one loaded core
+(with ``--against`` the code before issue 17's speed-up: ~17 min);
+``--quick`` runs four rows once on a 400 × 400 image (~10 s); ``--size
+1000`` is the size of the default cells' fields of view; ``--rows`` picks
+rows of SETTINGS.
 """
 
 from __future__ import annotations
@@ -30,8 +42,11 @@ import os
 
 os.environ["OPENBLAS_NUM_THREADS"] = "1"  # timings of one core
 
+import importlib.util  # noqa: E402
 import platform  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -99,12 +114,14 @@ def errors(u, g, u_ex, g_ex):
 
 #: (label, keyword arguments of register, module constants to override)
 SETTINGS = [
-    ("default (LM, 1→2→4→8, w_c = 0)", {}, {}),
+    ("default (issue 17: LM, 1→2→4→8 at s = 16/8/4/2, then 8 at s = 1)", {}, {}),
     ("L-BFGS-B, ≤ 200 iterations per level", {"method": "lbfgs", "max_iter": 200}, {}),
     ("LM, single level 8", {"levels": [8]}, {}),
+    ("LM, levels 1→2→4→8 given: s = 8/4/2/1 (the default before)", {"levels": [1, 2, 4, 8]}, {}),
     ("LM, 2→4→8", {"levels": [2, 4, 8]}, {}),
     ("LM, no image pyramid (all levels full size)", {"scales": [1, 1, 1, 1]}, {}),
     ("LM, last level at ½ resolution", {"scales": [16, 8, 4, 2]}, {}),
+    ("LM, double-precision interpolants", {}, {"INTERPOLANT_DTYPE": np.float64}),
     ("LM, pyramid σ = s (not s/2)", {}, {"PYRAMID_SIGMA": 1.0}),
     ("LM, no coarse-level bending", {}, {"COARSE_BENDING": 0.0}),
     ("LM, no null-space stabiliser", {}, {"FINAL_BENDING": 0.0}),
@@ -116,23 +133,48 @@ SETTINGS = [
     ("consistency w_c = 10", {"consistency_weight": 10.0}, {}),
     ("div = curl = 100", {"divergence_weight": 100.0, "curl_weight": 100.0}, {}),
 ]
-QUICK = [0, 2, 7, 13]
+QUICK = [0, 3, 8, 16]
 
 
-def run_setting(ref, dfm, kwargs, consts, repeat):
-    saved = {k: getattr(reg, k) for k in consts}
+def load_other(root: str):
+    """``cellase.tfm.registration`` of another checkout, loaded as package ``cellase_other``."""
+    init = Path(root) / "cellase" / "__init__.py"
+    if not init.is_file():
+        raise SystemExit(f"--against {root}: no cellase package there ({init} is missing)")
+    spec = importlib.util.spec_from_file_location(
+        "cellase_other", init, submodule_search_locations=[str(init.parent)]
+    )
+    pkg = importlib.util.module_from_spec(spec)
+    sys.modules["cellase_other"] = pkg
+    spec.loader.exec_module(pkg)
+    return importlib.import_module("cellase_other.tfm.registration")
+
+
+def call(module, ref, dfm, kwargs, consts):
+    """(seconds, result) of one register() call of a module, or None if it lacks a setting."""
+    if any(not hasattr(module, k) for k in consts):
+        return None
+    saved = {k: getattr(module, k) for k in consts}
     try:
         for k, v in consts.items():
-            setattr(reg, k, v)
-        times, res = [], None
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            res = reg.register(ref, dfm, 8, **kwargs)
-            times.append(time.perf_counter() - t0)
+            setattr(module, k, v)
+        t0 = time.perf_counter()
+        res = module.register(ref, dfm, 8, **kwargs)
+        return time.perf_counter() - t0, res
     finally:
         for k, v in saved.items():
-            setattr(reg, k, v)
-    return float(np.median(times)), res
+            setattr(module, k, v)
+
+
+def run_setting(modules, ref, dfm, kwargs, consts, repeat):
+    """Per module: (median seconds, last result) or None; the modules alternate run by run."""
+    runs: list[list] = [[] for _ in modules]
+    for _ in range(repeat):
+        for k, module in enumerate(modules):
+            runs[k].append(call(module, ref, dfm, kwargs, consts))
+    return [
+        None if r[0] is None else (float(np.median([t for t, _ in r])), r[-1][1]) for r in runs
+    ]
 
 
 def main(argv=None) -> None:
@@ -141,13 +183,20 @@ def main(argv=None) -> None:
     ap.add_argument("--size", type=int, default=None, help="image side [px] (default 650)")
     ap.add_argument("--repeat", type=int, default=None, help="runs per row (median; default 3)")
     ap.add_argument("--fields", nargs="+", default=["smooth", "smooth+stretch"])
+    ap.add_argument("--rows", type=int, nargs="+", default=None, help="indices into SETTINGS")
+    ap.add_argument("--against", metavar="DIR", help="another checkout to time side by side")
     args = ap.parse_args(argv)
     size = args.size or (400 if args.quick else 650)
     repeat = args.repeat or (1 if args.quick else 3)
-    rows = [SETTINGS[i] for i in QUICK] if args.quick else SETTINGS
+    pick = args.rows if args.rows is not None else (QUICK if args.quick else range(len(SETTINGS)))
+    rows = [SETTINGS[i] for i in pick]
+    modules = [reg] if args.against is None else [reg, load_other(args.against)]
     shape = (size, size)
     print(f"# Registration benchmark: {size} × {size} px, 8 × 8 intervals, one core")
     print(f"\n{platform.processor() or platform.machine()}, Python {platform.python_version()}")
+    print(f"\nthis checkout: {Path(reg.__file__).resolve().parents[2]}")
+    if args.against:
+        print(f"against: {Path(modules[1].__file__).resolve().parents[2]} (alternating runs)")
     grid = BSplineGrid(shape, 8)
     for name in args.fields:
         field = make_field(name, shape)
@@ -157,20 +206,36 @@ def main(argv=None) -> None:
         p_u, p_eps = errors(grid.evaluate(c_proj), grid.gradient(c_proj), u_ex, g_ex)
         print(f"\n## Field `{name}`: max |u| = {np.abs(u_ex).max():.1f} px\n")
         print(f"Least-squares projection: RMS |Δu| = {p_u:.4f} px, RMS Δε_A = {p_eps:.2e}\n")
-        print(
-            "| setting | time [s] | iterations per level | RMS Δu [px] | ÷ proj. "
-            "| RMS Δε_A | ÷ proj. | converged |"
-        )
-        print("|---|---:|---|---:|---:|---:|---:|---|")
+        head = "| setting | time [s] | iterations per level | RMS Δu [px] | ÷ proj. "
+        head += "| RMS Δε_A | ÷ proj. | converged |"
+        rule = "|---|---:|---|---:|---:|---:|---:|---|"
+        if args.against:
+            head += " other: time [s] | other ÷ this | other: iterations | other ÷ proj. Δu "
+            head += "| other ÷ proj. Δε_A |"
+            rule += "---:|---:|---|---:|---:|"
+        print(head + "\n" + rule)
         for label, kwargs, consts in rows:
-            t, res = run_setting(ref, dfm, kwargs, consts, repeat)
-            e_u, e_eps = errors(res.displacement, res.gradient, u_ex, g_ex)
-            its = "/".join(str(h.iterations) for h in res.history)
-            print(
-                f"| {label} | {t:.2f} | {its} | {e_u:.4f} | {e_u / p_u:.3f} | {e_eps:.2e} "
-                f"| {e_eps / p_eps:.3f} | {'yes' if res.converged else 'no'} |",
-                flush=True,
-            )
+            out = run_setting(modules, ref, dfm, kwargs, consts, repeat)
+            cells = []
+            for k, o in enumerate(out):
+                if o is None:
+                    cells.append(["n/a"] * (7 if k == 0 else 4))
+                    continue
+                t, res = o
+                e_u, e_eps = errors(res.displacement, res.gradient, u_ex, g_ex)
+                its = "/".join(str(h.iterations) for h in res.history)
+                if k == 0:
+                    conv = "yes" if res.converged else "no"
+                    cells.append(
+                        [f"{t:.2f}", its, f"{e_u:.4f}", f"{e_u / p_u:.3f}", f"{e_eps:.2e}"]
+                        + [f"{e_eps / p_eps:.3f}", conv]
+                    )
+                else:
+                    ratio = f"{t / out[0][0]:.2f}" if out[0] is not None else "n/a"
+                    cells.append(
+                        [f"{t:.2f}", ratio, its, f"{e_u / p_u:.3f}", f"{e_eps / p_eps:.3f}"]
+                    )
+            print(f"| {label} | " + " | ".join(c for cs in cells for c in cs) + " |", flush=True)
 
 
 if __name__ == "__main__":

@@ -164,12 +164,18 @@ def test_project_in_span_and_weighted():
 
 
 def test_normal_matrix_against_design_matrix():
-    grid = BSplineGrid((30, 41), (2, 3))
-    w = np.random.default_rng(4).uniform(size=(2, 30, 41))
-    design = np.kron(grid.matrix(0), grid.matrix(1))
-    n = grid.normal_matrix(w)
-    for k in range(2):
-        assert np.allclose(n[k], design.T @ (w[k].ravel()[:, None] * design), atol=1e-12)
+    """The banded assembly (per knot interval) against the dense design matrix."""
+    rng = np.random.default_rng(4)
+    for shape, intervals, stride in (((30, 41), (2, 3), 1), ((97, 83), 8, 1), ((97, 83), 5, 3)):
+        grid = BSplineGrid(shape, intervals)
+        by, bx = grid.matrix(0)[::stride], grid.matrix(1)[::stride]
+        w = rng.uniform(size=(2, len(by), len(bx)))
+        design = np.kron(by, bx)
+        n = grid.normal_matrix(w, stride)
+        for k in range(2):
+            ref = design.T @ (w[k].ravel()[:, None] * design)
+            assert np.allclose(n[k], ref, atol=1e-12 * np.abs(ref).max())
+    assert grid.normal_matrix(w[0], stride).shape == (64, 64)
 
 
 def test_derivatives_against_finite_differences():
@@ -338,6 +344,78 @@ def test_cubic_interpolant_is_exact_and_differentiable():
     assert np.allclose(v, ref, atol=1e-12)
 
 
+def test_single_precision_interpolant_and_value_only_path():
+    rng = np.random.default_rng(21)
+    img = render_spots(markers((70, 90), seed=21), (70, 90))
+    x, y = rng.uniform(-2, 91, 20000), rng.uniform(-2, 71, 20000)  # a few outside: mirrored
+    ref = CubicImage(img)(x, y)
+    single = CubicImage(img, dtype=np.float32)(x, y)
+    for a, b in zip(ref, single, strict=True):
+        assert b.dtype == np.float64
+        assert np.abs(a - b).max() < 1e-6 * np.abs(a).max()
+    assert np.array_equal(CubicImage(img)(x, y, derivatives=False)[0], ref[0])
+    with pytest.raises(ParameterError, match="dtype"):
+        CubicImage(img, dtype=np.int32)
+
+
+@pytest.mark.parametrize("shape", [(120, 97), (9, 40), (64, 64)])
+def test_pyramid_against_scipy(shape):
+    """decimate() (banded operators on the spline coefficients) = smoothing + resampling."""
+    from scipy import ndimage
+
+    from cellase.tfm.pyramid import decimate, spline_coefficients
+
+    img = np.random.default_rng(22).random(shape)
+    coef = spline_coefficients(img)
+    for s in (1.37, 2.0, 4.0, 8.0):
+        small = level_shape(shape, s)
+        factors = [(n - 1) / (k - 1) for n, k in zip(shape, small, strict=True)]
+        for sigma in (0.0, 0.5 * s, 2.0 * s):  # 2 s: kernels longer than the 9 px side
+            smooth = ndimage.gaussian_filter(img, sigma, mode="mirror") if sigma else img
+            ref = ndimage.affine_transform(smooth, factors, output_shape=small, mode="mirror")
+            assert np.allclose(decimate(coef, small, sigma), ref, atol=1e-12)
+            assert np.allclose(resample(img, small, sigma), ref, atol=1e-12)
+    # one axis kept: that axis is smoothed only
+    keep = (shape[0], level_shape(shape, 2.0)[1])
+    smooth = ndimage.gaussian_filter(img, 1.0, mode="mirror")
+    ref = ndimage.affine_transform(
+        smooth, [1.0, (shape[1] - 1) / (keep[1] - 1)], output_shape=keep, mode="mirror"
+    )
+    assert np.allclose(resample(img, keep, 1.0), ref, atol=1e-12)
+
+
+def test_image_term_with_pixels_mapped_outside(small_pair):
+    """Pixels mapped outside weigh 0; the value and gradient match a direct computation."""
+    from cellase.tfm.similarity import ImageTerm, point_weights
+
+    shape, (ref, dfm) = small_pair
+    grid = BSplineGrid(shape, 2)
+    # a 6 px shift plus 4 % stretch: a band along two borders maps outside, another near them
+    c = grid.affine(0.04 * np.eye(2), [6.0, -4.0])
+    c += 0.3 * np.random.default_rng(23).normal(size=grid.coef_shape)
+    u = grid.evaluate(c)
+    p = pixel_points(shape)
+    x, y = (p[..., 0] + u[0]).ravel(), (p[..., 1] + u[1]).ravel()
+    ny, nx = shape
+    inside = (x > 0) & (x < nx - 1) & (y > 0) & (y < ny - 1)
+    assert 0.1 < 1 - inside.mean() < 0.5
+    w = point_weights(x[inside], y[inside], shape)[0]
+    r = CubicImage(dfm)(x[inside], y[inside])[0] - ref.ravel()[inside]
+    f_ref = float(w @ (r * r) / w.sum())
+    term = ImageTerm(ref, dfm, None, grid)
+    f, state = term.value(c)
+    assert f == pytest.approx(f_ref, rel=1e-12)
+    g, h = term.derivatives(state)
+    f_s, g_s = similarity(ref, dfm, grid, c)
+    assert f_s == f and np.allclose(g_s.ravel(), g, rtol=0, atol=1e-15)
+    e = np.zeros(grid.coef_shape)
+    e[0, 0, 3] = 1e-5  # a control point next to the border
+    fd = (similarity(ref, dfm, grid, c + e)[0] - similarity(ref, dfm, grid, c - e)[0]) / 2e-5
+    assert abs(fd) > 1e-3 * np.abs(g).max()
+    assert fd == pytest.approx(g.reshape(grid.coef_shape)[0, 0, 3], rel=1e-5)
+    assert np.allclose(h, h.T) and np.linalg.eigvalsh(h).min() > -1e-12 * np.abs(h).max()
+
+
 @pytest.fixture(scope="module")
 def small_pair():
     shape = (96, 112)
@@ -473,8 +551,11 @@ def test_result_api(stretch_result):
     assert res.displacement.shape == (2, *ORACLE_SHAPE)
     assert res.gradient.shape == (2, 2, *ORACLE_SHAPE)
     assert res.inverse is None
-    assert [h.intervals for h in res.history] == [(1, 1), (2, 2), (4, 4), (8, 8)]
-    assert [round(h.scale[0]) for h in res.history] == [8, 4, 2, 1]
+    # the default schedule: each level one octave coarser than intervals / level (the first
+    # capped at 48 px per side), then the final grid again at full resolution
+    assert [h.intervals for h in res.history] == [(1, 1), (2, 2), (4, 4), (8, 8), (8, 8)]
+    assert [round(h.scale[0], 1) for h in res.history] == [10.9, 8, 4, 2, 1]
+    assert res.history[0].shape == (48, 48)
     assert res.history[-1].shape == ORACLE_SHAPE
     assert all(h.iterations >= 1 and h.wall_time > 0 for h in res.history)
     assert res.wall_time >= sum(h.wall_time for h in res.history) * 0.99
@@ -516,6 +597,56 @@ def test_initial_and_single_level(smooth_case):
     # a displacement field as the start, and L-BFGS-B instead of LM
     res2 = register(ref, dfm, 8, levels=[8], initial=res.displacement, method="lbfgs")
     assert rms(res2.displacement - res.displacement) < 0.02
+
+
+def test_default_schedule_and_single_precision(smooth_case, monkeypatch):
+    """The octave-coarser default schedule and float32 interpolants end where the old did."""
+    import cellase.tfm.registration as reg
+
+    field, ref, dfm, res = smooth_case
+    old = register(ref, dfm, 8, levels=[1, 2, 4, 8])  # explicit: s = 8 (capped: 48 px), 4, 2, 1
+    assert [round(h.scale[0]) for h in old.history] == [7, 4, 2, 1]
+    # within the stopping tolerance (measured 2.7e-4 px; 2.8e-3 with the weakly seen corners)
+    assert rms(interior(old.displacement - res.displacement, BORDER)) < 2e-3
+    monkeypatch.setattr(reg, "INTERPOLANT_DTYPE", np.float64)
+    double = register(ref, dfm, 8)
+    assert rms(double.displacement - res.displacement) < 1e-5  # measured 4e-8 px
+
+
+def test_lm_iterates_do_not_depend_on_skipped_derivatives(small_pair, monkeypatch):
+    """Trial points evaluated without derivatives (and re-evaluated) change no iterate."""
+    from cellase.tfm.levels import solve_lm
+
+    shape, (ref, dfm) = small_pair
+    grid = BSplineGrid(shape, 3)
+    level = Level((ref, dfm), None, grid, grid, (1.0, 1.0), (0.0, 0.0, 0.0), 1e-6)
+    z0 = np.zeros(level.size)
+    z_ref, its, conv, f_ref, _ = solve_lm(level, z0, 0.01, 30)
+    assert its >= 3
+    flags = []
+    value, change, derivs = Level.value, Level.field_change, Level.derivatives
+
+    def value_spy(self, z, derivatives=True):
+        flags.append(derivatives)
+        self.fresh = True
+        return value(self, z, derivatives)
+
+    def predict_stop(self, step, states, maps=None):
+        if getattr(self, "fresh", False):  # after a trial evaluation: the real test
+            self.fresh = False
+            return change(self, step, states, maps)
+        return 0.0  # the prediction: always "stop", so every trial is value-only
+
+    def derivs_spy(self, *args, **kwargs):
+        self.fresh = False
+        return derivs(self, *args, **kwargs)
+
+    monkeypatch.setattr(Level, "value", value_spy)
+    monkeypatch.setattr(Level, "field_change", predict_stop)
+    monkeypatch.setattr(Level, "derivatives", derivs_spy)
+    z, its2, conv2, f, _ = solve_lm(level, z0, 0.01, 30)
+    assert flags.count(False) >= its - 1  # value-only trials, then re-evaluated
+    assert np.array_equal(z, z_ref) and (its2, conv2, f) == (its, conv, f_ref)
 
 
 def test_mask_restricts_the_similarity(smooth_case):

@@ -525,12 +525,34 @@ class BSplineGrid:
     def _pinv(self) -> tuple[NDArray, NDArray]:
         return np.linalg.pinv(self.matrix(0)), np.linalg.pinv(self.matrix(1))
 
+    def _bands(self, axis: int, stride: int) -> list[tuple[int, int, int, NDArray]]:
+        """The samples ``[::stride]`` along an axis grouped by their knot interval.
+
+        One ``(j, lo, hi, p)`` per interval: samples ``lo … hi − 1`` see the
+        control points ``j … j + 3`` only, ``p[s, 4a + b] = w_a w_b`` their
+        basis-weight products (cached).
+        """
+        key = ("bands", axis, stride)
+        if key not in self._cache:
+            coords = np.arange(0, self.shape[axis], stride, dtype=float)
+            first, w = self.weights_at(axis, coords)
+            cuts = np.flatnonzero(np.diff(first)) + 1  # first is non-decreasing
+            bands = []
+            for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, len(coords)], strict=True):
+                p = (w[lo:hi, :, None] * w[lo:hi, None, :]).reshape(hi - lo, 16)
+                bands.append((int(first[lo]), int(lo), int(hi), p))
+            self._cache[key] = bands
+        return self._cache[key]
+
     def normal_matrix(self, weights: ArrayLike, stride: int = 1) -> NDArray[np.float64]:
         """``Σ_pixels w φ_k φ_l`` for the tensor basis, ``(…, m_y m_x, m_y m_x)``.
 
         Assembled in stages (Σ over x first, then over y) without forming the
-        (pixels × coefficients) design matrix. Coefficients are flattened in C
-        order of ``(m_y, m_x)``.
+        (pixels × coefficients) design matrix, each stage banded: the pixels
+        of one knot interval see only its 4 basis functions, so a stage is
+        one small product per interval (4 × 4 weight products) added into
+        its 4 × 4 block. Coefficients are flattened in C order of
+        ``(m_y, m_x)``.
 
         Parameters
         ----------
@@ -547,17 +569,20 @@ class BSplineGrid:
         ((25, 25), 441.0)
         """
         w = np.asarray(weights, dtype=float)
-        by, bx = self.matrix(0)[::stride], self.matrix(1)[::stride]
-        if w.shape[-2:] != (len(by), len(bx)):
-            raise ParameterError(
-                f"weights have shape {w.shape}; expected (..., {len(by)}, {len(bx)})"
-            )
+        bands_y, bands_x = self._bands(0, stride), self._bands(1, stride)
+        ny, nx = bands_y[-1][2], bands_x[-1][2]
+        if w.shape[-2:] != (ny, nx):
+            raise ParameterError(f"weights have shape {w.shape}; expected (..., {ny}, {nx})")
         lead = w.shape[:-2]
-        (my, mx), (ny, nx) = self.size, (len(by), len(bx))
-        bxx = (bx[:, :, None] * bx[:, None, :]).reshape(nx, mx * mx)
-        byy = (by[:, :, None] * by[:, None, :]).reshape(ny, my * my)
-        t = w.reshape(-1, ny, nx) @ bxx  # (K, ny, mx²): Σ_x
-        n = byy.T @ t  # (K, my², mx²): Σ_y
+        my, mx = self.size
+        rows = w.reshape(-1, nx)  # (K ny, nx)
+        t = np.zeros((rows.shape[0], mx, mx))
+        for j, lo, hi, p in bands_x:  # Σ over x
+            t[:, j : j + 4, j : j + 4] += (rows[:, lo:hi] @ p).reshape(-1, 4, 4)
+        t = t.reshape(-1, ny, mx * mx)
+        n = np.zeros((t.shape[0], my, my, mx * mx))
+        for j, lo, hi, p in bands_y:  # Σ over y
+            n[:, j : j + 4, j : j + 4] += (p.T @ t[:, lo:hi]).reshape(-1, 4, 4, mx * mx)
         n = n.reshape(-1, my, my, mx, mx).transpose(0, 1, 3, 2, 4)
         return n.reshape(*lead, my * mx, my * mx)
 

@@ -37,7 +37,8 @@ class Level:
     Parameters
     ----------
     images : (reference, deformed)
-        The level's images (normalised intensities).
+        The level's images (normalised intensities), arrays or their
+        :class:`~cellase.tfm.pyramid.CubicImage` interpolants.
     mask : (ny, nx) bool array or None
         Pixels of the similarity (None: all).
     grid : BSplineGrid
@@ -102,21 +103,24 @@ class Level:
         n = 2 * self.m
         return [z[k * n : (k + 1) * n] for k in range(len(self.terms))]
 
-    def field_change(self, step: NDArray, states) -> float:
+    def change_maps(self, step: NDArray) -> list[NDArray]:
+        """Per image term, ``max(|Δu_x|, |Δu_y|)`` [level px] of a step at its mask pixels."""
+        shape = self.grid.coef_shape
+        return [
+            t.change_map(c.reshape(shape))
+            for t, c in zip(self.terms, self.split(step), strict=True)
+        ]
+
+    def field_change(self, step: NDArray, states, maps: list[NDArray] | None = None) -> float:
         """max |Δu| [level px] of a coefficient step over the pixels that see the image.
 
         (Pixels mapped outside the image do not constrain the field there;
         the weakly determined corner control points may still drift.)
+        ``maps``: :meth:`change_maps` of the step, if already computed.
         """
-        by, bx = self.grid.matrix(0), self.grid.matrix(1)
-        out = 0.0
-        for term, c, st in zip(self.terms, self.split(step), states, strict=False):
-            du = by @ c.reshape(self.grid.coef_shape) @ bx.T
-            where = st[0][st[4] >= 1.0]  # fully weighted pixels
-            if where.size:
-                where = where if term.idx is None else term.idx[where]
-                out = max(out, float(np.abs(du.reshape(2, -1)[:, where]).max()))
-        return out
+        maps = self.change_maps(step) if maps is None else maps
+        pairs = zip(self.terms, maps, states, strict=False)  # states: consistency ones last
+        return max(t.field_change(d, st) for t, d, st in pairs)
 
     def _pairs(self, z: NDArray):
         u, v = self.split(z)
@@ -204,6 +208,15 @@ def solve_lm(level: Level, z: NDArray, tol: float, max_iter: int):
     ------
     ParameterError
         No pixel of the reference maps inside the deformed image at z.
+
+    Notes
+    -----
+    A trial point is evaluated without the image derivatives when the
+    step, measured on the current pixels with ω = 1, already meets
+    ``tol`` (or it is the last iteration): if it is accepted the level
+    stops there, so they would not be used (if the test on the new pixel
+    set disagrees, the point is evaluated again with them). The iterates
+    are the same as when always evaluating them.
     """
     f, sims, states = _start(level, z)
     g, h = level.derivatives(z, states)
@@ -222,7 +235,9 @@ def solve_lm(level: Level, z: NDArray, tol: float, max_iter: int):
                 lam, nu = lam * nu, nu * 2.0
                 continue
             step = -scipy.linalg.cho_solve(cf, g, check_finite=False)
-            f_new, sims_new, states_new = level.value(z + step)
+            maps = level.change_maps(step)
+            full = it < max_iter and level.field_change(step, states, maps) > tol
+            f_new, sims_new, states_new = level.value(z + step, derivatives=full)
             if f_new < f:
                 pred = -(g @ step + 0.5 * step @ h @ step)
                 rho = (f - f_new) / pred if pred > 0 else 0.0
@@ -232,8 +247,12 @@ def solve_lm(level: Level, z: NDArray, tol: float, max_iter: int):
             lam, nu = lam * nu, nu * 2.0
         stalled = f - f_new <= FTOL * f
         z, f, sims, states = z + step, f_new, sims_new, states_new
-        if stalled or level.field_change(step, states) <= tol:
+        if stalled or level.field_change(step, states, maps) <= tol:
             return z, it, True, f, sims
+        if it == max_iter:
+            break
+        if not full:  # the new pixel set says go on: the derivatives are needed after all
+            f, sims, states = level.value(z)
         g, h = level.derivatives(z, states)
     return z, it, False, f, sims
 

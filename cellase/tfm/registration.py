@@ -32,7 +32,11 @@ sums over the pixels of ``mask`` (default all).
   gather; the gradient is exact — including the ∂ω terms —, on the pixel
   grid ``∂E_img/∂C_i = B_yᵀ A_i B_x / Σω`` with the per-pixel
   ``A_i = 2ω r ∂_iD + ∂_iω (r² − E_img)`` (:func:`similarity`, checked
-  against finite differences in the tests).
+  against finite differences in the tests). :func:`register` evaluates
+  the interpolants in single precision (:data:`INTERPOLANT_DTYPE`; the
+  gather is ~30 % faster): values and derivatives to ~10⁻⁷ relative, the
+  registered field within ~10⁻⁷ px of double precision (4·10⁻⁸ px RMS on
+  the test fields); :func:`similarity` stays in double.
 * **Regularisation** — the vector-spline functional of Sorzano et al.
   (IEEE TBME 52, 652 (2005), the one in bUnwarpJ): the squared gradients of
   divergence and curl, ``∇(∇·u) = (u_x,xx + u_y,xy, u_x,xy + u_y,yy)``,
@@ -80,19 +84,25 @@ Optimiser
 ---------
 Levenberg–Marquardt on the Gauss–Newton Hessian (default ``method="lm"``).
 JᵀJ of the image term (242 × 242 for 11 × 11 × 2) is assembled from the
-three weight images ω ∂_iD ∂_jD in stages — Σ over x with the products
-``B_x[:, b] B_x[:, d]``, then Σ over y — without forming J
-(:meth:`BSplineGrid.normal_matrix`); the consistency term's Jacobian is a
-small sparse matrix. Damping ``λ (diag H + 10⁻⁹ mean diag H)`` with
-Nielsen's update, a step is accepted if it lowers E. A level stops when an
-accepted step changes u by at most ``tol`` pixels of that level on the
-pixels that see the image (ω = 1), or lowers E by less than
-:data:`FTOL` = 10⁻⁶ relative, or after ``max_iter`` iterations. One LM
-iteration at 650 × 650 px costs 0.1–0.2 s (the interpolation at 422 000 points
-dominates), and a level needs 2–8. ``method="lbfgs"`` runs scipy's
-L-BFGS-B on the same objective and exact gradient instead: after 200
-iterations per level it is not converged yet, though close to the same
-error, and ~15–20× slower on the benchmark, so LM is the default
+three weight images ω ∂_iD ∂_jD in stages — Σ over x, then Σ over y, each
+banded: the pixels of one knot interval see only its 4 × 4 basis
+products — without forming J (:meth:`BSplineGrid.normal_matrix`); the
+consistency term's Jacobian is a small sparse matrix. Damping
+``λ (diag H + 10⁻⁹ mean diag H)`` with Nielsen's update, a step is
+accepted if it lowers E. A level stops when an accepted step changes u by
+at most ``tol`` pixels of that level on the pixels that see the image
+(ω = 1), or lowers E by less than :data:`FTOL` = 10⁻⁶ relative, or after
+``max_iter`` iterations; a trial point whose step already meets ``tol``
+is evaluated without the image derivatives (the level ends there if it is
+accepted; :func:`~cellase.tfm.levels.solve_lm`). Every pixel of the mask
+is evaluated, ω and ∂ω only where the warped position is within
+:data:`BORDER_BAND` of the border (elsewhere ω = 1). One LM iteration at
+650 × 650 px costs ~0.05 s on one core (the interpolation at 422 000
+points is about three quarters of it), and a level needs 1–5 (up to ~10
+on small or stretched images). ``method="lbfgs"`` runs scipy's L-BFGS-B
+on the same objective and exact gradient instead: after 200 iterations
+per level it is not converged yet, though close to the same error, and
+~25–50× slower on the benchmark, so LM is the default
 (``benchmarks/registration.py``).
 
 Coarse to fine
@@ -100,20 +110,46 @@ Coarse to fine
 Levels 1 → 2 → 4 → 8 intervals by default (doubling up to ``intervals``);
 coefficients carry over exactly by :meth:`BSplineGrid.refine` (or by a
 least-squares projection for a non-doubling step). Each level registers
-images of a Gaussian pyramid: scale factor ``s = (final intervals) / (level
-intervals)`` (so every level has the same number of pixels per knot
-interval, ~80 at 650 px), capped so the level image keeps ≥ 48 px per side,
-σ = ``s / 2`` full-resolution pixels of Gaussian smoothing before
-resampling (none at ``s = 1``), and resampling at exactly the positions that
-map the first and last pixel centres onto those of the full image (per-axis
+images of a Gaussian pyramid of scale factor s (full-resolution pixels per
+level pixel), capped so the level image keeps ≥ 48 px per side, σ =
+``s / 2`` full-resolution pixels of Gaussian smoothing before resampling
+(none at ``s = 1``), and resampling at exactly the positions that map the
+first and last pixel centres onto those of the full image (per-axis
 factor ``(n − 1) / (n_s − 1)``), so the spline domains coincide and
-coefficients only change units. The final level uses the full-resolution
-images. The pyramid matters for large displacements: a 5 % stretch (16 px
-at the corners of 650 px) is far outside the capture range of 9 px spots,
-and a single 8-interval level fails on it (benchmark), while 1 → 8 with the
+coefficients only change units. The pyramid images are computed from the
+full images' spline coefficients, once per image, by one banded operator
+per axis (:func:`~cellase.tfm.pyramid.decimate`: the same as smoothing and
+resampling the image, to rounding, at a fraction of the cost).
+
+* Default schedule (``levels`` and ``scales`` not given, w_c = 0): each
+  level at ``s =`` :data:`COARSE_FACTOR` · (final intervals) / (level
+  intervals) — 16, 8, 4, 2 for 1 → 8, i.e. ~40 px per knot interval at
+  650 px —, then the final grid once more on the full-resolution images.
+  The first full-resolution step then starts within ~0.2 px of its end
+  point, where before the 4 → 8 refinement (~2 px) was made there
+  (benchmark: 5–6 full-resolution iterations, now 2–3; default-cell TFM
+  images: 2–3, now 1–2), and the coarser first level captures the 10 %
+  area-strain pre-stretch of the TFM images in 6–12 iterations where
+  s = 8 took 18–30 (30: the cap). The registered field is the same to the
+  stopping tolerance (benchmark: the errors against the exact field to 3–4
+  digits); from 650 px up it is 1.2–1.4 × faster than the old schedule,
+  below ~500 px no faster (the full-resolution steps then crawl on a few
+  pixels next to the border).
+* ``levels`` or ``scales`` given, or w_c > 0: exactly those levels, by
+  default at ``s = (final intervals) / (level intervals)`` (every level
+  ~80 px per knot interval at 650 px), the last at full resolution. With
+  inverse consistency the result depends on the path to the stopping
+  tolerance (at w_c = 10 the smooth benchmark field is not converged after
+  100 iterations at tol 0.002 px, and another schedule ends at another
+  point: 2.1 instead of 1.7 × the projection's error), so that mode keeps
+  the schedule its reference numbers were taken with.
+
+The pyramid matters for large displacements: a 5 % stretch (16 px at the
+corners of 650 px) is far outside the capture range of 9 px spots, and a
+single 8-interval level fails on it (benchmark), while 1 → 8 with the
 pyramid recovers it to 0.01 px. ``scales=[16, 8, 4, 2]`` registers the
-last level on half-resolution images: 2.5× faster and within 0.007 px RMS
-of the full-resolution result for the 9 px spots (benchmark; the spots'
+last level on half-resolution images: faster and within 0.007 px RMS of
+the full-resolution result for the 9 px spots (benchmark; the spots'
 spectrum is negligible beyond the halved Nyquist frequency), but not a
 safe default for smaller spots.
 
@@ -129,8 +165,8 @@ L-BFGS-B optimisers). :func:`similarity`, :func:`regularization_matrix`,
 :func:`bending_matrix`, :data:`BORDER_BAND`, :data:`FTOL` and
 :data:`CONSISTENCY_SAMPLES` are re-exported here; the tunables
 :func:`register` reads itself (:data:`MIN_LEVEL_PIXELS`,
-:data:`PYRAMID_SIGMA`, :data:`COARSE_BENDING`, :data:`FINAL_BENDING`) are
-defined here.
+:data:`PYRAMID_SIGMA`, :data:`COARSE_BENDING`, :data:`FINAL_BENDING`,
+:data:`COARSE_FACTOR`, :data:`INTERPOLANT_DTYPE`) are defined here.
 
 Examples
 --------
@@ -144,7 +180,7 @@ Examples
 >>> dfm = render_spots(c + 1.03 * (pts - c), (160, 160))       # 3 % equibiaxial stretch
 >>> res = register(ref, dfm, intervals=2)
 >>> res
-RegistrationResult(2 × 2 intervals, 5 × 5 control points, 2 levels, converged)
+RegistrationResult(2 × 2 intervals, 5 × 5 control points, 3 levels, converged)
 >>> g = res.gradient[:, :, 20:-20, 20:-20].mean(axis=(2, 3))
 >>> bool(np.abs(g - 0.03 * np.eye(2)).max() < 1e-3)
 True
@@ -164,7 +200,7 @@ from ..errors import ParameterError
 from .bspline import BSplineGrid, as_intervals
 from .levels import FTOL as FTOL
 from .levels import Level, solve_lbfgs, solve_lm
-from .pyramid import CubicImage, level_shape, resample
+from .pyramid import CubicImage, decimate, level_shape, resample, spline_coefficients
 from .regularization import CONSISTENCY_SAMPLES as CONSISTENCY_SAMPLES
 from .regularization import bending_matrix, check_weight, regularization_matrix
 from .similarity import BORDER_BAND as BORDER_BAND
@@ -190,6 +226,11 @@ PYRAMID_SIGMA = 0.5
 COARSE_BENDING = 0.1
 #: Thin-plate bending weight on the last level: a null-space stabiliser.
 FINAL_BENDING = 1e-6
+#: The default schedule (no ``levels``, no ``scales``) registers every level on pyramid
+#: images this factor coarser than ``scales``' rule, then the final grid again at s = 1.
+COARSE_FACTOR = 2.0
+#: Precision of the image interpolants of :func:`register` (float32: ~30 % faster).
+INTERPOLANT_DTYPE = np.float32
 
 
 # -- the coarse-to-fine schedule ----------------------------------------------------------
@@ -220,8 +261,10 @@ def _levels(levels, final: tuple[int, int]) -> list[tuple[int, int]]:
     return out
 
 
-def _default_scale(shape: tuple[int, int], level: tuple[int, int], final: tuple[int, int]):
-    s = max(f / lv for f, lv in zip(final, level, strict=True))
+def _default_scale(
+    shape: tuple[int, int], level: tuple[int, int], final: tuple[int, int], factor: float = 1.0
+) -> float:
+    s = factor * max(f / lv for f, lv in zip(final, level, strict=True))
     cap = (min(shape) - 1) / (MIN_LEVEL_PIXELS - 1)
     return max(1.0, min(s, cap))
 
@@ -247,6 +290,55 @@ def _transfer(c: NDArray, src: BSplineGrid, dst: BSplineGrid) -> NDArray:
     if mats is not None:
         return mats[0] @ out @ mats[1].T
     return dst.project(src.evaluate(c))
+
+
+class _Pyramid:
+    """The normalised images and masks of the levels of one registration (cached).
+
+    The full images' spline coefficients are computed once and serve every
+    decimated level (:func:`~cellase.tfm.pyramid.decimate`) and the
+    interpolants of the full-resolution level. The images that are warped
+    (D, and R too when ``both``) come as :class:`CubicImage` interpolants in
+    :data:`INTERPOLANT_DTYPE`.
+    """
+
+    def __init__(self, ref: NDArray, dfm: NDArray, msk: NDArray | None, both: bool) -> None:
+        self.images, self.msk, self.both = (ref, dfm), msk, both
+        self.coefs: list[NDArray | None] = [None, None]
+        self.levels: dict[tuple, tuple] = {}
+
+    def coef(self, i: int) -> NDArray:
+        if self.coefs[i] is None:
+            self.coefs[i] = spline_coefficients(self.images[i])
+        return self.coefs[i]
+
+    def level(self, shape: tuple[int, int], sigma: float):
+        """``((R, D), mask)`` of a level: R, D divided by the level's std of R."""
+        key = (shape, sigma)
+        if key not in self.levels:
+            ref, dfm = self.images
+            m_s = self.msk
+            if shape == ref.shape:
+                norm = float(ref.std())
+                out: list = [ref / norm, dfm / norm]
+                coefs = [None, None]
+                for i in (0, 1) if self.both else (1,):
+                    coefs[i] = self.coef(i) / norm
+            else:
+                out = [decimate(self.coef(i), shape, sigma) for i in (0, 1)]
+                norm = float(out[0].std())
+                if norm == 0.0:
+                    norm = float(ref.std())
+                out = [a / norm for a in out]
+                coefs = [None, None]
+                if m_s is not None:
+                    m_s = resample(m_s.astype(float), shape, 0, 1) > 0.5
+                    if not m_s.any():
+                        m_s = None
+            for i in (0, 1) if self.both else (1,):  # the images that are warped
+                out[i] = CubicImage(out[i], coefs[i], dtype=INTERPOLANT_DTYPE)
+            self.levels[key] = (tuple(out), m_s)
+        return self.levels[key]
 
 
 # -- result --------------------------------------------------------------------------------
@@ -416,7 +508,9 @@ def register(
         Final B-spline intervals (default 8: 11 × 11 control points).
     levels : sequence of int or (n_y, n_x), optional
         Intervals per coarse-to-fine level, increasing, ending with
-        ``intervals`` (default 1, 2, 4, …, ``intervals``).
+        ``intervals`` (default 1, 2, 4, …, ``intervals``, and without
+        ``scales`` and consistency the final grid twice, at s = 2 and 1:
+        module docstring, "Coarse to fine").
     scales : sequence of float, optional
         Pyramid scale factor (≥ 1, full-resolution px per level px) per
         level (default: module docstring; the last level is usually 1).
@@ -481,9 +575,12 @@ def register(
             raise ParameterError(
                 f"intervals {name} = {n} exceed the {s - 1} pixel spacings of the image"
             )
+    wc = check_weight(consistency_weight, "consistency_weight")
     lv = _levels(levels, final)
+    octave = levels is None and scales is None and wc == 0.0  # the default forward schedule
     if scales is None:
-        sc = [_default_scale(ref.shape, lev, final) for lev in lv]
+        factor = COARSE_FACTOR if octave else 1.0
+        sc = [_default_scale(ref.shape, lev, final, factor) for lev in lv]
     else:
         try:
             sc = [float(s) for s in scales]
@@ -493,7 +590,9 @@ def register(
             raise ParameterError(
                 f"scales = {scales!r}; expected {len(lv)} numbers ≥ 1 (one per level)"
             )
-    wc = check_weight(consistency_weight, "consistency_weight")
+    schedule = list(zip(lv, sc, strict=True))
+    if octave and sc[-1] > 1.0:
+        schedule.append((final, 1.0))  # the final grid once more, at full resolution
     wd = check_weight(divergence_weight, "divergence_weight")
     wr = check_weight(curl_weight, "curl_weight")
     tol_f = check_positive(tol, "tol", "px")
@@ -513,7 +612,8 @@ def register(
     history: list[LevelInfo] = []
     converged_all = True
     sims = [math.nan]
-    for lev, s in zip(lv, sc, strict=True):
+    pyramid = _Pyramid(ref, dfm, msk, wc > 0.0)
+    for lev, s in schedule:
         t0 = time.perf_counter()
         full = BSplineGrid(ref.shape, lev)
         c_fwd = _transfer(c_fwd, prev, full)
@@ -521,20 +621,10 @@ def register(
         prev = full
         shape = level_shape(ref.shape, s)
         scale = tuple((n - 1) / (k - 1) for n, k in zip(ref.shape, shape, strict=True))
-        sigma = PYRAMID_SIGMA * s if shape != ref.shape else 0.0
-        r_s = resample(ref, shape, sigma)
-        d_s = resample(dfm, shape, sigma)
-        norm = float(r_s.std())
-        if norm == 0.0:
-            norm = float(ref.std())
-        m_s = None
-        if msk is not None:
-            m_s = msk if shape == ref.shape else resample(msk.astype(float), shape, 0, 1) > 0.5
-            if not m_s.any():
-                m_s = None
+        images, m_s = pyramid.level(shape, PYRAMID_SIGMA * s if shape != ref.shape else 0.0)
         grid = BSplineGrid(shape, lev)
         bend = COARSE_BENDING if lev != final else FINAL_BENDING
-        level = Level((r_s / norm, d_s / norm), m_s, grid, full, scale, (wc, wd, wr), bend)
+        level = Level(images, m_s, grid, full, scale, (wc, wd, wr), bend)
         to_level = np.array([1.0 / scale[1], 1.0 / scale[0]])[:, None, None]
         parts = [(c_fwd * to_level).ravel()]
         if level.bidirectional:

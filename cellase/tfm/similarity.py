@@ -165,11 +165,19 @@ class ImageTerm:
     weight of the warped position (:func:`_border_weight`): the mean over the
     pixels mapped inside the image, made differentiable at the border.
 
+    Every mask pixel is evaluated (no compaction to the pixels that map
+    inside): ω is 1 on the pixels whose warped position is at least
+    :data:`BORDER_BAND` inside the image (the "core"), is computed only on
+    the others, and pixels mapped outside (or to NaN) get ω = ∂ω = 0 and
+    are interpolated at a stand-in position inside, so they add nothing to
+    any sum. Without a mask the per-pixel arrays are the level's images, so
+    the gradient and Hessian weights need no scatter.
+
     Parameters
     ----------
-    fixed, moving : (ny, nx) arrays
+    fixed, moving : (ny, nx) arrays or CubicImage
         The image compared against and the one warped (``R`` and ``D`` for
-        the forward direction).
+        the forward direction); an interpolant is not rebuilt.
     mask : (ny, nx) bool array or None
         The pixels of ``fixed`` that count (None: all).
     grid : BSplineGrid
@@ -190,70 +198,110 @@ class ImageTerm:
     0.0
     """
 
-    def __init__(self, fixed: NDArray, moving: NDArray, mask: NDArray | None, grid: BSplineGrid):
+    def __init__(
+        self,
+        fixed: NDArray | CubicImage,
+        moving: NDArray | CubicImage,
+        mask: NDArray | None,
+        grid: BSplineGrid,
+    ) -> None:
         self.grid = grid
-        self.moving = CubicImage(moving)
+        self.moving = moving if isinstance(moving, CubicImage) else CubicImage(moving)
         ny, nx = grid.shape
         self.idx = None if mask is None else np.flatnonzero(mask)
-        yy, xx = np.mgrid[0:ny, 0:nx]
-        self.px, self.py = self._pick(xx.astype(float)), self._pick(yy.astype(float))
-        self.fixed = self._pick(fixed)
+        fixed = fixed.image if isinstance(fixed, CubicImage) else fixed
+        self.fixed = self._pick(np.asarray(fixed, dtype=float))
+        self.ax, self.ay = np.arange(nx, dtype=float), np.arange(ny, dtype=float)[:, None]
+        if self.idx is not None:
+            self.px, self.py = self.idx % nx + 0.0, self.idx // nx + 0.0
         self.by, self.bx = grid.matrix(0), grid.matrix(1)
 
     def _pick(self, a: NDArray) -> NDArray:
         return a.ravel() if self.idx is None else a.ravel()[self.idx]
 
-    def _scatter(self, where: NDArray, vals: NDArray) -> NDArray:
-        """Values at the picked pixels ``where`` as a (ny, nx) image (0 elsewhere)."""
+    def _image(self, vals: NDArray) -> NDArray:
+        """Values at the mask pixels as a (…, ny, nx) image (0 off the mask)."""
         ny, nx = self.grid.shape
-        out = np.zeros(ny * nx)
-        out[where if self.idx is None else self.idx[where]] = vals
-        return out.reshape(ny, nx)
+        if self.idx is None:
+            return vals.reshape(*vals.shape[:-1], ny, nx)
+        out = np.zeros((*vals.shape[:-1], ny * nx))
+        out[..., self.idx] = vals
+        return out.reshape(*vals.shape[:-1], ny, nx)
+
+    def positions(self, c: NDArray) -> tuple[NDArray, NDArray]:
+        """Warped positions x + u(x) of the mask pixels [level px], flat arrays."""
+        u = self.by @ c @ self.bx.T
+        if self.idx is None:
+            u[0] += self.ax
+            u[1] += self.ay
+            return u[0].ravel(), u[1].ravel()
+        return self.px + u[0].ravel()[self.idx], self.py + u[1].ravel()[self.idx]
 
     def value(self, c: NDArray, derivatives: bool = True):
-        """(E_img, state) at coefficients c (2, m_y, m_x) [level px]; state None if empty."""
+        """(E_img, state) at coefficients c (2, m_y, m_x) [level px]; state None if empty.
+
+        Without ``derivatives`` the state cannot be passed to :meth:`derivatives`.
+        """
         ny, nx = self.grid.shape
-        u = self.by @ c @ self.bx.T
-        x = self.px + self._pick(u[0])
-        y = self.py + self._pick(u[1])
-        inside = (x > 0.0) & (x < nx - 1) & (y > 0.0) & (y < ny - 1)  # NaN: outside
-        where = np.flatnonzero(inside)
-        if where.size == 0:
+        x, y = self.positions(c)
+        b = BORDER_BAND
+        core = (x >= b) & (x <= nx - 1 - b) & (y >= b) & (y <= ny - 1 - b)  # ω = 1 (NaN: no)
+        band = np.flatnonzero(~core)
+        w = np.ones(x.size)
+        dwx = dwy = None
+        n_in = x.size - band.size
+        if band.size:
+            xb, yb = x[band], y[band]
+            inside = (xb > 0.0) & (xb < nx - 1) & (yb > 0.0) & (yb < ny - 1)  # NaN: outside
+            n_in += int(np.count_nonzero(inside))
+            wb, dwx, dwy = np.zeros(band.size), np.zeros(band.size), np.zeros(band.size)
+            wb[inside], dwx[inside], dwy[inside] = point_weights(xb[inside], yb[inside], (ny, nx))
+            w[band] = wb
+            xb[~inside] = yb[~inside] = 1.0  # stand-in inside position: ω = 0 there
+            x[band], y[band] = xb, yb
+        if n_in == 0:
             return math.inf, None
-        xi, yi = x[where], y[where]
-        w, dwx, dwy = point_weights(xi, yi, (ny, nx))
         total = float(w.sum())
         if total <= 0.0:
             return math.inf, None
-        v, gx, gy = self.moving(xi, yi, derivatives)
-        r = v - self.fixed[where]
+        v, gx, gy = self.moving(x, y, derivatives)
+        r = v
+        r -= self.fixed
         f = float(w @ (r * r)) / total
-        return f, (where, r, gx, gy, w, dwx, dwy, total, f)
+        return f, (r, gx, gy, w, band, dwx, dwy, total, f, core)
 
     def derivatives(self, state, hessian: bool = True):
         """Exact gradient (2 m,) and Gauss–Newton Hessian (2 m, 2 m) of E_img."""
-        where, r, gx, gy, w, dwx, dwy, total, f = state
-        excess = r * r - f
-        a = np.stack(
-            [
-                self._scatter(where, 2.0 * w * r * gx + dwx * excess),
-                self._scatter(where, 2.0 * w * r * gy + dwy * excess),
-            ]
-        )
-        g = (self.by.T @ a @ self.bx).ravel() / total
+        r, gx, gy, w, band, dwx, dwy, total, f, _ = state
+        wr = 2.0 * w * r
+        a = np.empty((2, r.size))
+        np.multiply(wr, gx, out=a[0])
+        np.multiply(wr, gy, out=a[1])
+        if band.size:
+            excess = r[band] ** 2 - f
+            a[0, band] += dwx * excess
+            a[1, band] += dwy * excess
+        g = (self.by.T @ self._image(a) @ self.bx).ravel() / total
         if not hessian:
             return g, None
-        wgx = w * gx
-        q = np.stack(
-            [
-                self._scatter(where, wgx * gx),
-                self._scatter(where, wgx * gy),
-                self._scatter(where, w * gy * gy),
-            ]
-        )
-        nm = self.grid.normal_matrix(q)
+        q = np.empty((3, r.size))
+        wgx = np.multiply(w, gx, out=q[1])
+        np.multiply(wgx, gx, out=q[0])
+        wgx *= gy
+        np.multiply(w, gy, out=q[2])
+        q[2] *= gy
+        nm = self.grid.normal_matrix(self._image(q))
         h = (2.0 / total) * np.block([[nm[0], nm[1]], [nm[1], nm[2]]])
         return g, h
+
+    def change_map(self, c: NDArray) -> NDArray:
+        """``max(|Δu_x|, |Δu_y|)`` [level px] of coefficients c at the mask pixels (flat)."""
+        du = np.abs(self.by @ c @ self.bx.T)
+        return self._pick(np.maximum(du[0], du[1]))
+
+    def field_change(self, change: NDArray, state) -> float:
+        """The largest value of a :meth:`change_map` over the pixels with ω = 1 in ``state``."""
+        return float(np.max(change, where=state[9], initial=0.0))
 
 
 # -- public entry points -------------------------------------------------------------------
