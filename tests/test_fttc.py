@@ -11,14 +11,26 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import scipy.fft
 from networks import SMALL
 from test_substrate import navier_layer
 
 import cellase
 from cellase.errors import ParameterError
 from cellase.substrate import HalfSpace, Layer
+from cellase.tfm.fourier import (
+    extend,
+    field_from_spectra,
+    filter_field,
+    forward,
+    inverse,
+    kernel_modes,
+    padded_shape,
+    spectrum,
+)
 from cellase.tfm.fttc import (
     ALPHA_GRID,
+    PAD_MODES,
     TractionField,
     compare,
     first_moment,
@@ -161,6 +173,58 @@ def test_confined_round_trip_is_exact():
     np.testing.assert_allclose(tm.traction, t, atol=1e-3 * np.abs(t).max())
 
 
+# -- the grid computations: each mode and FFT once, the same values ---------------------------
+
+
+@pytest.mark.parametrize("grid", [(18, 18), (17, 17), (12, 18), (15, 10), (9, 8)])
+@pytest.mark.parametrize("model", [Layer(), HalfSpace()], ids=repr)
+def test_kernel_modes_are_the_kernels_at_every_mode(grid, model):
+    # mirrored k_y rows and (square grids) the transposed triangle: bit for bit the kernel
+    # evaluated at every mode of the rfft grid
+    py, px = grid
+    kx = 2.0 * np.pi * scipy.fft.rfftfreq(px, d=0.3)
+    ky = 2.0 * np.pi * scipy.fft.fftfreq(py, d=0.3)
+    kk = np.hypot(kx[None, :], ky[:, None])
+    live = kk > 0.0
+    if px % 2 == 0:
+        live[:, -1] = False
+    if py % 2 == 0:
+        live[py // 2] = False
+    safe = np.where(live, kk, 1.0)
+    a, b = model.fourier_kernel(safe)
+    m = kernel_modes(grid, 0.3, model)
+    np.testing.assert_array_equal(m.live, live)
+    np.testing.assert_array_equal(m.A, np.where(live, a, 0.0))
+    np.testing.assert_array_equal(m.B, np.where(live, b, 0.0))
+    np.testing.assert_array_equal(m.ex, kx[None, :] / safe)
+    np.testing.assert_array_equal(m.ey, ky[:, None] / safe)
+
+
+@pytest.mark.parametrize("pad", PAD_MODES)
+def test_pruned_transforms_and_tensor_filter_are_the_plain_ones(pad):
+    rng = np.random.default_rng(2)
+    u = rng.normal(size=(2, 21, 26))
+    ext = extend(u, pad)
+    grid = padded_shape(u.shape[1:], pad)
+    assert ext.shape[1:] == grid
+    f = forward(u, pad)
+    np.testing.assert_allclose(f, scipy.fft.rfft2(ext), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        inverse(f, grid, (21, 26)), scipy.fft.irfft2(f, s=grid)[:, :21, :26], rtol=0, atol=1e-14
+    )
+    # fttc's tensor filter = filtering the longitudinal and transverse parts (the old route)
+    tf = fttc(u, 0.5, Layer(), regularization=0.1, pad=pad)
+    lam2 = tf.lambda_**2
+    spec = spectrum(ext, 0.5, Layer())
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fa = np.where(spec.live, spec.A / (spec.A**2 + lam2), 0.0)
+        fb = np.where(spec.live, spec.B / (spec.B**2 + lam2), 0.0)
+    ref = field_from_spectra(spec, fa * spec.lon, fb * spec.tra)[:, :21, :26]
+    np.testing.assert_allclose(tf.traction, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+    got = inverse(filter_field(f, spec, lam2), grid, (21, 26))
+    np.testing.assert_array_equal(got, tf.traction)
+
+
 def test_gcv_picks_a_useful_alpha_on_noisy_data():
     pixel = 0.5
     t = band_limited((64, 64), pixel, seed=3, kmax_frac=0.2)
@@ -203,6 +267,17 @@ def test_traction_field_measures_are_the_fa_definitions():
     m[ij[0, 0], ij[0, 1]] = True
     assert tf.total_force(m) == pytest.approx(np.linalg.norm(f[0]))
     assert tf.masked(m).net_force == pytest.approx(f[0])
+
+
+def test_dipole_moment_of_a_field_is_first_moment_of_its_pixels():
+    # the separable sums over rows and columns: first_moment of every pixel's force about
+    # the traction-weighted centre (a field not in balance: the centre matters)
+    rng = np.random.default_rng(5)
+    t = rng.normal(size=(2, 31, 44)) + 0.3
+    tf = TractionField(t, 0.4, origin=(7.0, -3.0))
+    forces = t.reshape(2, -1).T * tf.pixel_area
+    ref = first_moment(tf.points.reshape(-1, 2), forces, tf.centre)
+    np.testing.assert_allclose(tf.dipole_moment, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
 
 
 def test_first_moment_is_coupledresult_dipole_moment():

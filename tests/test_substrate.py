@@ -24,10 +24,12 @@ from cellase.substrate import (
     Layer,
     Prestretch,
     SubstrateCalculator,
+    analytic,
     default_material,
     orientation_angles,
     patch_self_compliance,
 )
+from cellase.substrate.cerruti import QuadrupoleSum, point_quadrupole, second_moments
 from cellase.substrate.layer_kernel import correction_spectra, correction_splines
 from cellase.substrate.patches import chord_field, pair_compliance
 
@@ -295,6 +297,58 @@ def test_field_is_finite_and_smooth_across_tiers():
     d2 = np.abs(np.diff(u, 2, axis=0))[:, 0]
     off_rim = t[1:-1] > 2.0
     assert d2[off_rim].max() < 1e-7
+
+
+def _dense_reference(model, x, pos, mom):
+    """The dense far field as the models summed it before QuadrupoleSum: point_quadrupole."""
+    dx = x[:, 0, None] - pos[None, :, 0]
+    dy = x[:, 1, None] - pos[None, :, 1]
+    extra = model._smooth_centre(dx * dx + dy * dy) if model._has_smooth else None
+    ux, uy = point_quadrupole(dx, dy, mom, model.mu, model.nu, extra, reduce=True)
+    return np.stack([ux, uy], axis=1)
+
+
+@pytest.mark.parametrize(
+    "model",
+    [HalfSpace(), Layer(), Layer(thickness=1.0), Layer(nu=0.0), HalfSpace(nu=0.5)],
+    ids=repr,
+)
+def test_quadrupole_sum_is_point_quadrupole(model):
+    # the regrouped dense field equals point_quadrupole (+ the layer's ΔG at the centres)
+    # summed over all pairs: on an FA centre (r = 0), far beyond the ΔG table (ρ > 50 for
+    # h = 1 µm), and block after block through the same work arrays
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-40.0, 40.0, (23, 2))
+    loads = rng.normal(size=(23, 2))
+    mom = second_moments(rng.uniform(-np.pi, np.pi, 23), *model.semi_axes, loads)
+    dense = QuadrupoleSum(pos, mom, model.mu, model.nu, model._centre_radial(), block=16)
+    sets = [rng.uniform(-120.0, 120.0, (16, 2)), np.r_[pos[:3], pos[:2] + 1e-2], [[600.0, 0.0]]]
+    for x in sets:
+        x = np.asarray(x, dtype=float)
+        ref = _dense_reference(model, x, pos, mom)
+        u, dx, dy, r2 = dense.block(x)
+        # round-off of the terms, point load ~ 1/r and quadrupole ~ a²/r³ (far out the
+        # layer's ΔG cancels the half-space kernel; near a centre the quadrupole is huge)
+        with np.errstate(divide="ignore"):
+            inv = np.where(r2 > 0, 1.0 / np.sqrt(r2), 0.0)
+        terms = ((inv + inv**3) * np.hypot(*loads.T)).sum(axis=1) / model.mu
+        assert np.all(np.abs(u - ref).max(axis=1) <= 1e-14 * terms)
+        np.testing.assert_array_equal(r2, dx * dx + dy * dy)
+
+
+@pytest.mark.parametrize("model", [HalfSpace(), Layer(), Layer(thickness=5.0)], ids=repr)
+def test_surface_field_does_not_depend_on_the_blocks(model, monkeypatch):
+    # blocks of the dense part and passes of the near-pair corrections are only a schedule
+    rng = np.random.default_rng(4)
+    sub = model.bind(rng.uniform(-20.0, 20.0, (30, 2)))
+    loads = rng.normal(size=(30, 2))
+    x = np.r_[rng.uniform(-30.0, 30.0, (700, 2)), sub.positions + 0.3]
+    ref = sub.surface_displacement(x, loads)
+    monkeypatch.setattr(analytic, "_BLOCK", 7)
+    monkeypatch.setattr(analytic, "_CHUNK", 50)
+    np.testing.assert_allclose(sub.surface_displacement(x, loads), ref, rtol=1e-12, atol=1e-13)
+    monkeypatch.setattr(analytic, "_PAIRS", 40)  # one point per block
+    np.testing.assert_allclose(sub.surface_displacement(x, loads), ref, rtol=1e-12, atol=1e-13)
 
 
 # -- layer ------------------------------------------------------------------------------------

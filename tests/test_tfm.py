@@ -7,6 +7,8 @@ from types import SimpleNamespace
 import h5py
 import numpy as np
 import pytest
+import shapely
+import shapely.affinity
 from networks import SMALL
 
 import cellase
@@ -14,7 +16,8 @@ from cellase.errors import FileFormatError, GeometryError, ParameterError
 from cellase.substrate import Layer
 from cellase.substrate.base import Prestretch
 from cellase.tfm import FieldOfView, cell_regions, measure, random_markers, virtual_tfm
-from cellase.tfm.strain import area_strain, area_strain_from_field, bin_value
+from cellase.tfm.images import render_spots
+from cellase.tfm.strain import area_strain, area_strain_from_field, bin_value, outline_mask
 
 # -- field of view and markers ----------------------------------------------------------
 
@@ -141,6 +144,59 @@ def test_regions_areas_and_measure():
         cell_regions([[0, 0], [1, 1], [0, 1], [1, 0]], fov)  # a bow tie
 
 
+def _contains_everywhere(poly, fov):
+    x, y = fov.axes_um()
+    xx, yy = np.meshgrid(x, y)
+    return shapely.contains_xy(poly, xx, yy)
+
+
+def test_region_masks_are_contains_on_the_whole_grid():
+    # the masks test only the pixels of each polygon's bounding box: the same masks as
+    # shapely on every pixel, also with pixel centres on the outline and outlines that leave
+    # the field
+    fov = FieldOfView(origin=(-5.0, -5.0), shape=(11, 11), pixel_um=1.0)
+    shapes = [
+        [[-2.5, -2.5], [2.5, -2.5], [2.5, 2.5], [-2.5, 2.5]],
+        [[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]],  # centres on the outline
+        [[-9.0, -9.0], [9.0, -9.0], [9.0, 9.0], [-9.0, 9.0]],  # beyond the field
+        [[3.0, 3.0], [12.0, 3.0], [12.0, 12.0]],
+        [[20.0, 20.0], [30.0, 20.0], [30.0, 30.0]],  # outside it
+    ]
+    for sq in shapes:
+        for buffer in (0.0, 1.0, 2.5):
+            poly = shapely.Polygon(sq).buffer(buffer) if buffer else shapely.Polygon(sq)
+            got = outline_mask(sq, fov, buffer)
+            np.testing.assert_array_equal(got, _contains_everywhere(poly, fov))
+    hexagon = HEX + [0.3, -0.2]
+    big = FieldOfView.covering(2.1 * HEX, margin_um=1.0, pixel_um=0.25)
+    r = cell_regions(hexagon, big)
+    cell = shapely.Polygon(hexagon)
+    vic = shapely.affinity.scale(cell, 2.0, 2.0, origin=cell.centroid)
+    np.testing.assert_array_equal(r.under, _contains_everywhere(cell, big))
+    np.testing.assert_array_equal(r.around, _contains_everywhere(vic, big) & ~r.under)
+
+
+def test_render_spots_is_the_sum_of_the_stamps():
+    # one sparse product Gyᵀ Gx = each spot's separable stamp scatter-added on its own
+    rng = np.random.default_rng(7)
+    shape = (37, 52)
+    pts = np.r_[rng.uniform(-12.0, 60.0, (300, 2)), [[0.0, 0.0], [51.0, 36.0], [-9.5, 5.0]]]
+    sigma, cut = 2.25, 4.0
+    ref = np.zeros(shape)
+    r = math.ceil(cut * sigma)
+    for x, y in pts:
+        ix = np.arange(math.floor(x) - r, math.floor(x) + r + 2)
+        iy = np.arange(math.floor(y) - r, math.floor(y) + r + 2)
+        gx = np.where(np.abs(ix - x) <= cut * sigma, np.exp(-0.5 * ((ix - x) / sigma) ** 2), 0.0)
+        gy = np.where(np.abs(iy - y) <= cut * sigma, np.exp(-0.5 * ((iy - y) / sigma) ** 2), 0.0)
+        okx, oky = (ix >= 0) & (ix < shape[1]), (iy >= 0) & (iy < shape[0])
+        np.add.at(ref, np.ix_(iy[oky], ix[okx]), np.outer(gy[oky], gx[okx]))
+    got = render_spots(pts, shape, 9.0, peak=1.5)
+    np.testing.assert_allclose(got, 1.5 * ref, rtol=0, atol=1e-13)
+    assert np.array_equal(render_spots(pts, shape), render_spots(pts, shape, peak=1.0))
+    assert not render_spots(pts[:0], shape).any()
+
+
 # -- the pipeline on fields with known answers ------------------------------------------------
 
 
@@ -218,7 +274,7 @@ SMALL_RUN = dict(overrides=SMALL, cells=1, seed=2, marker_sets=2, progress=False
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("tfm") / "results.h5"
-    table = cellase.tfm.run(out=out, figures=True, **SMALL_RUN)
+    table = cellase.tfm.run(out=out, figures=True, which_figures="all", **SMALL_RUN)
     return table, out
 
 

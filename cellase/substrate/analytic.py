@@ -39,7 +39,10 @@ adds ΔG, averaged over both patches with the 4-point rule (error O((a/h)⁴)).
 
 Surface field: the chord formula near a patch (exact to ~1e-12, finite on
 the patch), a 24-point polar Gauss rule farther out and beyond 10 a a point
-load plus its quadrupole term, blended smoothly (:data:`FIELD_TIERS`).
+load plus its quadrupole term, blended smoothly (:data:`FIELD_TIERS`). The
+point + quadrupole field (with a layer's ΔG at the patch centres) is summed
+over all (point, FA) pairs by :class:`~cellase.substrate.cerruti.QuadrupoleSum`
+and the pairs closer than 10 a are then corrected to their tier's rule.
 """
 
 from __future__ import annotations
@@ -50,7 +53,13 @@ from numpy.typing import ArrayLike, NDArray
 from ..checks import as_points, check_patch_size, check_poisson, check_positive
 from ..errors import ParameterError
 from .base import LinearBoundSubstrate, SubstrateModel
-from .cerruti import cerruti_apply, cerruti_kernel, point_quadrupole, second_moments
+from .cerruti import (
+    QuadrupoleSum,
+    cerruti_apply,
+    cerruti_kernel,
+    point_quadrupole,
+    second_moments,
+)
 from .layer_kernel import RHO_MAX, correction_grid, layer_correction, layer_parts
 from .patches import chord_field, pair_compliance, patch_points, patch_self_compliance, rotations
 
@@ -80,7 +89,9 @@ FIELD_TIERS = (("chord", 3.0, 0.5), ("polar24", 10.0, 2.0))
 #: A thin layer (h < 20 a) also averages ΔG over the patch for pairs closer than this [a].
 THIN_RADIUS = 36.0
 
-_CHUNK = 512  # points per block of the surface field (arrays of 512 × n_FA stay in cache)
+_CHUNK = 2048  # points per pass of the near-pair corrections of the surface field
+_BLOCK = 128  # points per block of its dense part (work arrays of 128 × n_FA, reused) ...
+_PAIRS = 2**18  # ... or fewer, to keep a block within this many (point, FA) pairs
 
 
 def default_material() -> tuple[float, float]:
@@ -234,40 +245,47 @@ class _GreenModel(SubstrateModel):
         thin = self._has_smooth and not self._smooth_is_flat()
         if thin:
             smooth_pts, smooth_w = patch_points(pos, ang, a, b, "moment4")
+        block = max(1, min(_BLOCK, _PAIRS // len(pos)))
+        dense = QuadrupoleSum(pos, mom, mu, nu, self._centre_radial(), block=block)
         out = np.empty((len(pts), 2))
         near_r2 = (FIELD_TIERS[-1][1] * a) ** 2
         thin_r2 = (THIN_RADIUS * a) ** 2
+        radii = (near_r2, thin_r2) if thin else (near_r2,)
         for s in range(0, len(pts), _CHUNK):
             x = pts[s : s + _CHUNK]
-            dxx = x[:, 0, None] - pos[None, :, 0]  # (m, n)
-            dyy = x[:, 1, None] - pos[None, :, 1]
-            r2 = dxx * dxx + dyy * dyy
-            extra = self._smooth_centre(r2) if self._has_smooth else None
-            u = np.stack(point_quadrupole(dxx, dyy, mom, mu, nu, extra, reduce=True), axis=1)
-            i, k = np.nonzero(r2 < near_r2)
+            u = out[s : s + _CHUNK]
+            pairs = [[] for _ in radii]  # (point, FA, dx, dy) of the pairs within each radius
+            for o in range(0, len(x), block):
+                u[o : o + block], dxx, dyy, r2 = dense.block(x[o : o + block])
+                for found, r2max in zip(pairs, radii, strict=True):
+                    i, k = np.nonzero(r2 < r2max)
+                    found.append((i + o, k, dxx[i, k], dyy[i, k]))
+            i, k, ddx, ddy = (np.concatenate(c) for c in zip(*pairs[0], strict=True))
             if len(i):
-                u += self._near_correction(x, i, k, dxx, dyy, pos, ang, loads, mom, rules)
+                u += self._near_correction(x, i, k, ddx, ddy, pos, ang, loads, mom, rules)
             if thin:
-                i, k = np.nonzero(r2 < thin_r2)
-                dx = np.stack([dxx[i, k], dyy[i, k]], axis=1)
+                i, k, ddx, ddy = (np.concatenate(c) for c in zip(*pairs[1], strict=True))
+                dx = np.stack([ddx, ddy], axis=1)
                 dg = self._smooth(x[i, None, :] - smooth_pts[k])  # (P, 4, 2, 2)
                 m = np.einsum("q,pqij->pij", smooth_w, dg) - self._smooth(dx)
                 v = np.einsum("pij,pj->pi", m, loads[k])
                 u[:, 0] += np.bincount(i, v[:, 0], len(x))
                 u[:, 1] += np.bincount(i, v[:, 1], len(x))
-            out[s : s + _CHUNK] = u
         return out
+
+    def _centre_radial(self) -> tuple | None:
+        """ΔG at the patch centres as :class:`.cerruti.QuadrupoleSum` takes it (None: none)."""
+        return None
 
     def _smooth_centre(self, r2: NDArray) -> tuple[NDArray, NDArray]:
         """ΔG at the patch centres as ``c_iso I + c_xx X Xᵀ`` per pair (layers only)."""
         raise NotImplementedError  # pragma: no cover - models with _has_smooth override it
 
-    def _near_correction(self, x, i, k, dxx, dyy, pos, ang, loads, mom, rules) -> NDArray:
-        """Σ over near pairs (i, k) of (tiered patch rule − point + quadrupole), half-space."""
+    def _near_correction(self, x, i, k, ddx, ddy, pos, ang, loads, mom, rules) -> NDArray:
+        """Σ over near pairs (i, k), offsets (ddx, ddy): tiered patch rule − point + quadrupole."""
         a, b = self.semi_axes
         mu, nu = self.mu, self.nu
         u = np.zeros((len(x), 2))
-        ddx, ddy = dxx[i, k], dyy[i, k]
         d = np.sqrt(ddx * ddx + ddy * ddy) / a
         f = loads[k]
         # W_j = 1 well inside tier j's radius, 0 beyond; tier j gets W_j − W_(j−1),
@@ -286,7 +304,8 @@ class _GreenModel(SubstrateModel):
                 v = np.einsum("pij,pj->pi", m, f[sel])
             else:
                 qp, w = rules[kind]
-                v = cerruti_apply(x[ii, None, :] - qp[kk], f[sel, None, :], mu, nu, w).sum(axis=1)
+                v = cerruti_apply(x[ii, None, :] - qp[kk], f[sel, None, :], mu, nu, w)
+                v = np.einsum("pqc->pc", v)  # Σ over the rule's points (5× .sum(axis=1))
             v *= wt[sel, None]
             u[:, 0] += np.bincount(ii, v[:, 0], len(x))
             u[:, 1] += np.bincount(ii, v[:, 1], len(x))
@@ -460,7 +479,14 @@ class Layer(_GreenModel):
         # ΔG varies on the scale h: a centre value is enough for h ≥ 20 a (error (a/h)²)
         return self.thickness >= 20.0 * self.semi_axes[0]
 
+    def _centre_radial(self) -> tuple:
+        # the tables of _smooth_centre, for QuadrupoleSum (which interpolates them the same way)
+        f0t, f2t = correction_grid(self.nu)
+        c = 1.0 / (4.0 * np.pi * self.mu * self.thickness)
+        return f0t, f2t, c, self.thickness, (-(2.0 - self.nu), self.nu), RHO_MAX
+
     def _smooth_centre(self, r2: NDArray) -> tuple[NDArray, NDArray]:
+        # the per-pair definition of what _centre_radial tabulates (tests compare the two)
         # ΔG = c [F₀ I − F₂ (2 x̂x̂ − I)] = c (F₀ + F₂) I − 2 c F₂ X Xᵀ / r², c = 1/(4πμh)
         f0t, f2t = correction_grid(self.nu)
         h = self.thickness
@@ -502,8 +528,11 @@ class GreenSubstrate(LinearBoundSubstrate):
         formula) within 3 major semi-axes of the patch centre, a 24-point
         rule over the patch out to 10, point load + quadrupole beyond,
         blended smoothly (relative error ≲ 1e-4; :data:`FIELD_TIERS`).
-        Finite and continuous on and near the patches. Cost: ~0.1 µs per
-        (point, FA) pair, in blocks of 512 points (memory ~ 512 × n_FA).
+        Finite and continuous on and near the patches. Cost: ~40 ns per
+        (point, FA) pair (:class:`~cellase.substrate.cerruti.QuadrupoleSum`
+        over blocks of 128 points or ~2.6e5 pairs, work arrays ~10 × 128 ×
+        n_FA, at most ~30 MB), plus the patch rules of the pairs closer
+        than 10 a.
 
         Examples
         --------

@@ -1,13 +1,25 @@
 """The substrate's Green's function on a pixel grid, in Fourier space.
 
 The pieces of FTTC that only know the substrate model and the grid: the
-periodic extension of a field of view (:func:`extend`, :data:`PAD_MODES`),
-its spectrum split into longitudinal and transverse parts with the kernels
-``A(k)``, ``B(k)`` of the model at each mode (:class:`Spectrum`), the way
-back (:func:`field_from_spectra`), the exact aperiodic convolution with the
-band-limited kernel (:class:`AperiodicConvolution`, Hockney's embedding)
-and the forward map :func:`traction_to_displacement`. The method and its
-conventions: the module docstring of :mod:`cellase.tfm.fttc`.
+periodic extension of a field of view (:func:`extend`, :func:`padded_shape`,
+:data:`PAD_MODES`), the model's kernels ``A(k)``, ``B(k)`` at the modes of
+that grid (:func:`kernel_modes`), a field's spectrum split into longitudinal
+and transverse parts (:class:`Spectrum`) and the way back
+(:func:`field_from_spectra`), the Tikhonov filter as one real 2 × 2 tensor
+per mode (:func:`filter_field`, :func:`filter_tensor`, :func:`apply_tensor`),
+the exact aperiodic convolution with the band-limited kernel
+(:class:`AperiodicConvolution`, Hockney's embedding) and the forward map
+:func:`traction_to_displacement`. The method and its conventions: the module
+docstring of :mod:`cellase.tfm.fttc`.
+
+Each piece of work is done once: the kernels at each distinct |k| of the grid
+(the rows of −k_y mirror those of +k_y; on a square grid only one triangle of
+them is evaluated), the transforms of a zero-padded field without the padding
+(:func:`forward`, :func:`inverse`: only the field's rows along x), and the
+filter applied to the spectrum directly, a band of modes at a time, rather
+than to its two parts. On a default 1086² field of view (2187² FFT grid) the
+direct inversion takes 0.5 s of CPU instead of 1.1 s, the same traction to
+~1e-13 relative (``tests/test_fttc.py``).
 """
 
 from __future__ import annotations
@@ -23,7 +35,21 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import ParameterError
 from .traction import check_field, check_pixel
 
-__all__ = ["PAD_MODES", "AperiodicConvolution", "Spectrum", "traction_to_displacement"]
+__all__ = [
+    "PAD_MODES",
+    "AperiodicConvolution",
+    "Modes",
+    "Spectrum",
+    "apply_tensor",
+    "filter_field",
+    "filter_tensor",
+    "forward",
+    "inverse",
+    "kernel_modes",
+    "padded_shape",
+    "spectrum",
+    "traction_to_displacement",
+]
 
 #: Ways to extend the field of view to a periodic grid (module docstring of
 #: :mod:`cellase.tfm.fttc`).
@@ -90,25 +116,81 @@ def extend(u: NDArray, pad: str) -> NDArray:
     >>> extend(np.ones((2, 5, 6)), "zero").shape, extend(np.ones((2, 5, 6)), "reflect").shape
     ((2, 10, 12), (2, 10, 12))
     """
-    if pad not in PAD_MODES:
-        raise ParameterError(f"pad = {pad!r}; expected one of {', '.join(map(repr, PAD_MODES))}")
+    py, px = padded_shape(u.shape[1:], pad)
     if pad == "none":
         return u
     ny, nx = u.shape[1:]
     if pad == "reflect":
         return np.pad(u, ((0, 0), (0, ny), (0, nx)), mode="symmetric")
-    py, px = scipy.fft.next_fast_len(2 * ny, real=True), scipy.fft.next_fast_len(2 * nx, real=True)
     out = np.zeros((2, py, px))
     out[:, :ny, :nx] = u
     return out
 
 
-@dataclass
-class Spectrum:
-    """Longitudinal and transverse parts of a field's spectrum and the kernels there.
+def padded_shape(shape: tuple[int, int], pad: str) -> tuple[int, int]:
+    """The periodic grid ``(py, px)`` of :func:`extend` for a field of ``shape`` (ny, nx).
 
-    From :func:`spectrum`; arrays on the rfft modes ``(py, px // 2 + 1)``
-    of the grid ``shape``.
+    Examples
+    --------
+    >>> padded_shape((1086, 1086), "zero"), padded_shape((5, 6), "reflect")
+    ((2187, 2187), (10, 12))
+    """
+    if pad not in PAD_MODES:
+        raise ParameterError(f"pad = {pad!r}; expected one of {', '.join(map(repr, PAD_MODES))}")
+    ny, nx = shape
+    if pad == "none":
+        return ny, nx
+    if pad == "reflect":
+        return 2 * ny, 2 * nx
+    return scipy.fft.next_fast_len(2 * ny, real=True), scipy.fft.next_fast_len(2 * nx, real=True)
+
+
+def forward(u: NDArray, pad: str) -> NDArray:
+    """``rfft2(extend(u, pad))`` (2, py, px // 2 + 1), the zero padding never formed.
+
+    With ``pad="zero"`` the rows beyond the field are zero: the transform along
+    x runs over the field's ny rows only (then along y over all columns),
+    about a quarter less work than :func:`scipy.fft.rfft2` of the padded
+    grid, with the same 1-D transforms and so the same values, bit for bit.
+
+    Examples
+    --------
+    >>> u = np.random.default_rng(0).normal(size=(2, 5, 6))
+    >>> bool(np.allclose(forward(u, "zero"), scipy.fft.rfft2(extend(u, "zero"))))
+    True
+    """
+    py, px = padded_shape(u.shape[1:], pad)
+    if pad != "zero":
+        return scipy.fft.rfft2(extend(u, pad), workers=1)
+    f = scipy.fft.rfft(u, n=px, axis=-1, workers=1)
+    return scipy.fft.fft(f, n=py, axis=-2, workers=1)
+
+
+def inverse(f: NDArray, grid: tuple[int, int], shape: tuple[int, int]) -> NDArray:
+    """``irfft2(f, s=grid)[..., :ny, :nx]``: only the rows and columns of the field of view.
+
+    The transform along y runs over all columns, the one along x over the ny
+    rows kept only (about a quarter less work); the same 1-D transforms and
+    normalisation as :func:`scipy.fft.irfft2`, so the same values.
+
+    Examples
+    --------
+    >>> f = scipy.fft.rfft2(np.random.default_rng(0).normal(size=(2, 10, 12)))
+    >>> bool(np.allclose(inverse(f, (10, 12), (5, 6)), scipy.fft.irfft2(f, s=(10, 12))[:, :5, :6]))
+    True
+    """
+    (py, px), (ny, nx) = grid, shape
+    g = scipy.fft.ifft(f, n=py, axis=-2, norm="forward", workers=1)[..., :ny, :]
+    out = scipy.fft.irfft(g, n=px, axis=-1, norm="forward", workers=1)[..., :nx]
+    out *= 1.0 / (py * px)
+    return out
+
+
+@dataclass
+class Modes:
+    """The rfft modes ``(py, px // 2 + 1)`` of a periodic grid and the model's kernels there.
+
+    From :func:`kernel_modes`; :class:`Spectrum` adds a field's spectrum.
     """
 
     shape: tuple[int, int]
@@ -119,22 +201,123 @@ class Spectrum:
     live: NDArray  # modes that are inverted (not k = 0, not Nyquist)
     ex: NDArray  # k̂ (components, broadcast to the spectrum)
     ey: NDArray
-    lon: NDArray  # k̂ · f̃ (complex)
-    tra: NDArray  # k̂⊥ · f̃
     weight: NDArray  # multiplicity of each rfft mode in the full spectrum
 
 
-def spectrum(ext: NDArray, pixel: float, model: Any) -> Spectrum:
+def _radial(kx: NDArray, ky: NDArray, kk: NDArray, fn) -> list[NDArray]:
+    """``fn(kk)`` (a tuple of arrays) on the k_y ≥ 0 rows ``kk`` of an rfft grid.
+
+    On a square grid (the same k_x and k_y axes) those rows are a symmetric
+    matrix of |k|, so only its upper triangle is evaluated.
+    """
+    m = kk.shape[1]
+    if kk.shape[0] != m or not np.array_equal(kx, np.abs(ky[:m])):
+        return [np.asarray(v, dtype=float) for v in fn(kk)]
+    iu = np.triu_indices(m)
+    parts = []
+    for v in fn(kk[iu]):
+        full = np.empty((m, m))
+        full[iu] = v
+        full[iu[1], iu[0]] = v
+        parts.append(full)
+    return parts
+
+
+def kernel_modes(grid: tuple[int, int], pixel: float, model: Any) -> Modes:
+    """The rfft modes of a periodic grid (py, px) and the model's kernels ``A, B`` there.
+
+    |k| is even in k_y, so everything is computed on the rows of k_y ≥ 0 and
+    mirrored onto those of −k_y (k̂_y changing sign), and on a square grid the
+    kernels, which depend on |k| only, on the upper triangle of those rows: each
+    distinct mode evaluated once, the same values as on the whole grid.
+
+    Parameters
+    ----------
+    grid : (py, px)
+        The periodic grid (:func:`padded_shape`).
+    pixel : float
+        Pixel size Δ [µm].
+    model : substrate model
+        With ``fourier_kernel(k) -> (A, B)``, a function of |k|.
+
+    Returns
+    -------
+    Modes
+        The k = 0 and Nyquist modes are not ``live`` (their kernels are 0).
+
+    Examples
+    --------
+    >>> from cellase.substrate import Layer
+    >>> m = kernel_modes((8, 8), 1.0, Layer())
+    >>> m.A.shape, int(m.live.sum())        # 8 × 5 modes, k = 0 and Nyquist dropped
+    ((8, 5), 27)
+    """
+    py, px = grid
+    kx = 2.0 * np.pi * scipy.fft.rfftfreq(px, d=pixel)
+    ky = 2.0 * np.pi * scipy.fft.fftfreq(py, d=pixel)
+    half = py // 2 + 1  # rows 0 … py // 2: k_y ≥ 0, and the Nyquist row of an even py
+    kk = np.hypot(kx[None, :], ky[:half, None])
+    live = kk > 0.0
+    if px % 2 == 0:
+        live[:, -1] = False
+    if py % 2 == 0:
+        live[-1, :] = False
+    safe = np.where(live, kk, 1.0)
+    ex, ey = kx[None, :] / safe, ky[:half, None] / safe
+    a, b = _radial(kx, ky, safe, model.fourier_kernel)
+    a, b = np.where(live, a, 0.0), np.where(live, b, 0.0)
+
+    def mirrored(h: NDArray, sign: float = 1.0) -> NDArray:
+        full = np.empty((py,) + h.shape[1:], h.dtype)
+        full[:half] = h
+        full[half:] = h[py - half : 0 : -1]  # row i holds −k_y of row py − i
+        if sign < 0:
+            full[half:] *= -1.0
+        return full
+
+    weight = np.full((py, len(kx)), 2.0)
+    weight[:, 0] = 1.0
+    if px % 2 == 0:
+        weight[:, -1] = 1.0
+    return Modes(
+        shape=(py, px),
+        kx=kx,
+        ky=ky,
+        A=mirrored(a),
+        B=mirrored(b),
+        live=mirrored(live),
+        ex=mirrored(ex),
+        ey=mirrored(ey, -1.0),
+        weight=weight,
+    )
+
+
+@dataclass
+class Spectrum(Modes):
+    """Longitudinal and transverse parts of a field's spectrum and the kernels there.
+
+    From :func:`spectrum`; arrays on the rfft modes ``(py, px // 2 + 1)``
+    of the grid ``shape``.
+    """
+
+    lon: NDArray | None = None  # k̂ · f̃ (complex)
+    tra: NDArray | None = None  # k̂⊥ · f̃
+
+
+def spectrum(ext: NDArray, pixel: float, model: Any, *, modes: Modes | None = None) -> Spectrum:
     """The spectrum of a periodic field (2, py, px) and the model's kernels at its modes.
 
     Parameters
     ----------
     ext : ndarray, shape (2, py, px)
-        The field on its periodic grid (:func:`extend`).
+        The field on its periodic grid (:func:`extend`), or its transform
+        (2, py, px // 2 + 1) (complex, e.g. from :func:`forward`).
     pixel : float
         Pixel size Δ [µm].
     model : substrate model
         With ``fourier_kernel(k) -> (A, B)``.
+    modes : Modes, optional
+        :func:`kernel_modes` of the grid, if already computed.
 
     Returns
     -------
@@ -148,36 +331,71 @@ def spectrum(ext: NDArray, pixel: float, model: Any) -> Spectrum:
     >>> spec.lon.shape, int(spec.live.sum())        # 8 × 5 modes, k = 0 and Nyquist dropped
     ((8, 5), 27)
     """
-    py, px = ext.shape[1:]
-    f = scipy.fft.rfft2(ext, workers=1)
-    kx = 2.0 * np.pi * scipy.fft.rfftfreq(px, d=pixel)
-    ky = 2.0 * np.pi * scipy.fft.fftfreq(py, d=pixel)
-    kk = np.hypot(kx[None, :], ky[:, None])
-    live = kk > 0.0
-    if px % 2 == 0:
-        live[:, -1] = False
-    if py % 2 == 0:
-        live[py // 2, :] = False
-    safe = np.where(live, kk, 1.0)
-    ex, ey = kx[None, :] / safe, ky[:, None] / safe
-    a, b = model.fourier_kernel(safe)
-    weight = np.full(kk.shape, 2.0)
-    weight[:, 0] = 1.0
-    if px % 2 == 0:
-        weight[:, -1] = 1.0
+    if np.iscomplexobj(ext):
+        f = ext
+        if modes is None:
+            raise ParameterError("a transformed field needs its modes (kernel_modes)")
+    else:
+        f = scipy.fft.rfft2(ext, workers=1)
+        if modes is None:
+            modes = kernel_modes(ext.shape[1:], pixel, model)
+    ex, ey = modes.ex, modes.ey
     return Spectrum(
-        shape=(py, px),
-        kx=kx,
-        ky=ky,
-        A=np.where(live, a, 0.0),
-        B=np.where(live, b, 0.0),
-        live=live,
-        ex=ex,
-        ey=ey,
+        **{k: getattr(modes, k) for k in Modes.__dataclass_fields__},
         lon=ex * f[0] + ey * f[1],
         tra=-ey * f[0] + ex * f[1],
-        weight=weight,
     )
+
+
+def filter_tensor(modes: Modes, fa: NDArray, fb: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """``(F_xx, F_xy, F_yy)`` of the per-mode tensor ``F = fa k̂k̂ + fb (I − k̂k̂)`` (real).
+
+    ``fa, fb``: the longitudinal and transverse factors on the modes of ``modes``.
+    """
+    return _tensor(modes.ex, modes.ey, fa, fb)
+
+
+def _tensor(ex: NDArray, ey: NDArray, fa: NDArray, fb: NDArray) -> tuple[NDArray, ...]:
+    exx, eyy = ex * ex, ey * ey
+    return fa * exx + fb * eyy, (fa - fb) * (ex * ey), fa * eyy + fb * exx
+
+
+def apply_tensor(
+    f: NDArray, tensor: tuple[NDArray, NDArray, NDArray], out: NDArray | None = None
+) -> NDArray:
+    """``F f̃`` per mode for a spectrum f (2, py, px // 2 + 1) and :func:`filter_tensor` F.
+
+    The same as splitting f into its longitudinal and transverse parts
+    (:func:`spectrum`), scaling them by ``fa``, ``fb`` and recombining them
+    (:func:`field_from_spectra`), in fewer passes over the complex arrays.
+    """
+    kxx, kxy, kyy = tensor
+    out = np.empty_like(f) if out is None else out
+    np.multiply(f[0], kxx, out=out[0])
+    out[0] += f[1] * kxy
+    np.multiply(f[0], kxy, out=out[1])
+    out[1] += f[1] * kyy
+    return out
+
+
+def filter_field(f: NDArray, modes: Modes, lam2: float) -> NDArray:
+    r"""Tikhonov-filtered inverse ``t̃ = (G̃ᵀG̃ + λ²)⁻¹ G̃ᵀ ũ`` of a spectrum f (2, py, px//2+1).
+
+    :func:`apply_tensor` with ``fa = A/(A² + λ²)``, ``fb = B/(B² + λ²)`` (0 on
+    the modes that are not ``live``), a band of rows at a time so that the
+    tensor never leaves the cache (the same values as on the whole grid).
+    """
+    out = np.empty_like(f)
+    step = max(1, 2**15 // f.shape[-1])
+    for r in range(0, f.shape[1], step):
+        rows = np.s_[r : r + step]
+        a, b, live = modes.A[rows], modes.B[rows], modes.live[rows]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fa = np.where(live, a / (a * a + lam2), 0.0)
+            fb = np.where(live, b / (b * b + lam2), 0.0)
+        tensor = _tensor(modes.ex[rows], modes.ey[rows], fa, fb)
+        apply_tensor(f[:, rows], tensor, out=out[:, rows])
+    return out
 
 
 def field_from_spectra(spec: Spectrum, lon: NDArray, tra: NDArray) -> NDArray:
@@ -271,13 +489,9 @@ class AperiodicConvolution:
         self.grid = grid
 
     def __call__(self, t: NDArray) -> NDArray:
-        ny, nx = self.shape
-        e = np.zeros((2,) + self.grid)
-        e[:, :ny, :nx] = t
-        f = scipy.fft.rfft2(e, workers=1)
-        gxx, gxy, gyy = self.kernel
-        out = np.stack([gxx * f[0] + gxy * f[1], gxy * f[0] + gyy * f[1]])
-        return scipy.fft.irfft2(out, s=self.grid, workers=1)[:, :ny, :nx]
+        py, px = self.grid
+        f = scipy.fft.fft(scipy.fft.rfft(t, n=px, axis=-1, workers=1), n=py, axis=-2, workers=1)
+        return inverse(apply_tensor(f, self.kernel), self.grid, self.shape)
 
 
 def traction_to_displacement(
@@ -316,5 +530,4 @@ def traction_to_displacement(
     if periodic:
         spec = spectrum(t, px, mod)
         return field_from_spectra(spec, spec.A * spec.lon, spec.B * spec.tra)
-    grid = extend(t, "zero").shape[1:]
-    return AperiodicConvolution((ny, nx), px, mod, grid)(t)
+    return AperiodicConvolution((ny, nx), px, mod, padded_shape((ny, nx), "zero"))(t)

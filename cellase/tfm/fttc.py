@@ -153,7 +153,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.fft
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ParameterError
@@ -161,10 +160,16 @@ from .comparison import TFMComparison, compare
 from .fourier import (
     PAD_MODES,
     AperiodicConvolution,
+    Modes,
     Spectrum,
+    apply_tensor,
     check_model,
-    extend,
-    field_from_spectra,
+    filter_field,
+    filter_tensor,
+    forward,
+    inverse,
+    kernel_modes,
+    padded_shape,
     spectrum,
     traction_to_displacement,
 )
@@ -283,7 +288,7 @@ def _support(support, shape) -> NDArray[np.bool_] | None:
 def _constrained(
     u: NDArray,
     start: NDArray,
-    spec: Spectrum,
+    spec: Modes,
     op: AperiodicConvolution,
     lam2: float,
     mask: NDArray,
@@ -307,13 +312,10 @@ def _constrained(
         pl = np.where(live, 1.0 / (a2 + lam2), 0.0)
         pt = np.where(live, 1.0 / (b2 + lam2), 0.0)
 
-    def precond(r):
-        e = np.zeros((2,) + spec.shape)
-        e[:, :ny, :nx] = r
-        f = scipy.fft.rfft2(e, workers=1)
-        lon = spec.ex * f[0] + spec.ey * f[1]
-        tra = -spec.ey * f[0] + spec.ex * f[1]
-        return proj(field_from_spectra(spec, pl * lon, pt * tra)[:, :ny, :nx])
+    tensor = filter_tensor(spec, pl, pt)
+
+    def precond(r):  # the direct inverse, on the zero-padded grid of spec
+        return proj(inverse(apply_tensor(forward(r, "zero"), tensor), spec.shape, (ny, nx)))
 
     rhs = proj(op(u))
     x = proj(start)
@@ -434,25 +436,24 @@ def fttc(
         if int(max_iter) != max_iter or max_iter < 0:
             raise ParameterError(f"max_iter = {max_iter!r}; expected an integer >= 0")
     ny, nx = u.shape[1:]
-    spec = spectrum(extend(u, pad), px, mod)
+    grid = padded_shape((ny, nx), pad)
+    modes = kernel_modes(grid, px, mod)
+    f = forward(u, pad)
     scale = _lambda(1.0, px, mod)
-    info: dict = {"model": repr(mod), "pad": pad, "grid": spec.shape}
+    info: dict = {"model": repr(mod), "pad": pad, "grid": grid}
     if isinstance(reg, str):
-        alpha, curves = _choose(spec, scale, reg)
+        alpha, curves = _choose(spectrum(f, px, mod, modes=modes), scale, reg)
         info.update(selection=reg, **curves)
     else:
         alpha = reg
     lam2 = (alpha * scale) ** 2
-    a, b = spec.A, spec.B
-    with np.errstate(invalid="ignore", divide="ignore"):
-        fa = np.where(spec.live, a / (a * a + lam2), 0.0)
-        fb = np.where(spec.live, b / (b * b + lam2), 0.0)
-    t = field_from_spectra(spec, fa * spec.lon, fb * spec.tra)[:, :ny, :nx].copy()
+    t = inverse(filter_field(f, modes, lam2), grid, (ny, nx))
     if sup is not None:
         if pad != "zero":  # the iteration lives on the zero-padded grid
-            spec = spectrum(extend(u, "zero"), px, mod)
-        op = AperiodicConvolution((ny, nx), px, mod, spec.shape)
-        t, details = _constrained(u, t, spec, op, lam2, sup, tol, int(max_iter))
+            grid = padded_shape((ny, nx), "zero")
+            modes = kernel_modes(grid, px, mod)
+        op = AperiodicConvolution((ny, nx), px, mod, grid)
+        t, details = _constrained(u, t, modes, op, lam2, sup, tol, int(max_iter))
         info.update(support="fov" if isinstance(support, str) else "mask", **details)
     return TractionField(
         traction=t,

@@ -12,8 +12,11 @@ to ``peak / e²`` at radius ``diameter / 2``, so ``σ = diameter / 4`` (2.25 px
 for the SPEC's 9 px spots). Spots are summed. Each spot is evaluated within
 ``cutoff · σ`` of its centre along each axis (a square window; the dropped
 tail is below ``exp(−cutoff²/2)`` = 3.4e-4 of the peak for ``cutoff = 4``), as
-the outer product of two 1-D Gaussians, and all stamps are scatter-added at
-once with :func:`numpy.bincount` (10⁴ spots on 700 × 700 px in ~0.1 s).
+the outer product of two 1-D Gaussians; the sum of all these outer products is
+one sparse matrix product ``Gyᵀ Gx`` (rows: the spots' 1-D stamps along y and
+x), each pixel summing its spots in marker order (1.8 × 10⁴ spots on
+1086 × 1086 px in ~0.05 s, 1.7× faster than scatter-adding the stamps with
+:func:`numpy.bincount`).
 
 Examples
 --------
@@ -32,6 +35,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse
 from numpy.typing import ArrayLike, NDArray
 
 from ..checks import check_positive
@@ -115,9 +119,8 @@ def render_spots(
         & (p[:, 1] < ny + reach)
     )
     p = p[keep]
-    out = np.zeros(ny * nx)
     if len(p) == 0:
-        return out.reshape(ny, nx)
+        return np.zeros((ny, nx))
     r = int(math.ceil(reach))
     offsets = np.arange(-r, r + 2)  # window floor(c) - r … floor(c) + r + 1
 
@@ -130,13 +133,15 @@ def render_spots(
 
     ix, gx = axis_stamps(p[:, 0], nx)
     iy, gy = axis_stamps(p[:, 1], ny)
-    chunk = max(1, 2**20 // offsets.size**2)
-    for a in range(0, len(p), chunk):
-        sl = slice(a, a + chunk)
-        flat = (iy[sl, :, None] * nx + ix[sl, None, :]).ravel()
-        vals = (gy[sl, :, None] * gx[sl, None, :]).ravel()
-        out += np.bincount(flat, weights=vals, minlength=ny * nx)
-    return (amp * out).reshape(ny, nx)
+    # image = Σ_p gy_p ⊗ gx_p = Gyᵀ Gx with Gy (P × ny), Gx (P × nx) sparse, k entries per row
+    k = offsets.size
+    ptr = np.arange(0, len(p) * k + 1, k)
+    gy_t = scipy.sparse.csc_matrix((gy.ravel(), iy.ravel(), ptr), shape=(ny, len(p)))
+    g_x = scipy.sparse.csr_matrix((gx.ravel(), ix.ravel(), ptr), shape=(len(p), nx))
+    out = (gy_t @ g_x).toarray()
+    if amp != 1.0:
+        out *= amp
+    return out
 
 
 def to_uint16(image: ArrayLike, vmax: float | None = None) -> NDArray[np.uint16]:

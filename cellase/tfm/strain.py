@@ -183,9 +183,24 @@ def outline_mask(outline: ArrayLike, fov: FieldOfView, buffer_um: float = 0.0) -
         raise ParameterError(f"buffer_um = {buffer_um!r}; expected a finite value >= 0")
     if b > 0:
         poly = poly.buffer(b)
+    return _contains(poly, fov)
+
+
+def _contains(poly: shapely.Polygon, fov: FieldOfView) -> NDArray[np.bool_]:
+    """Pixels of ``fov`` whose centres ``poly`` contains (bool, (ny, nx)).
+
+    :func:`shapely.contains_xy` on the pixels of the polygon's bounding box
+    only (the others are outside): the same mask at a fraction of the cost.
+    """
     x, y = fov.axes_um()
-    xx, yy = np.meshgrid(x, y)
-    return shapely.contains_xy(poly, xx, yy)
+    out = np.zeros(fov.shape, bool)
+    x0, y0, x1, y1 = poly.bounds
+    c0, c1 = np.searchsorted(x, x0, "left"), np.searchsorted(x, x1, "right")
+    r0, r1 = np.searchsorted(y, y0, "left"), np.searchsorted(y, y1, "right")
+    if c1 > c0 and r1 > r0:
+        xx, yy = np.meshgrid(x[c0:c1], y[r0:r1])
+        out[r0:r1, c0:c1] = shapely.contains_xy(poly, xx, yy)
+    return out
 
 
 def cell_regions(outline: ArrayLike, fov: FieldOfView, vicinity_scale: float = 2.0) -> Regions:
@@ -220,10 +235,8 @@ def cell_regions(outline: ArrayLike, fov: FieldOfView, vicinity_scale: float = 2
             f"the vicinity ({xmin:.4g}..{xmax:.4g}, {ymin:.4g}..{ymax:.4g} µm) leaves the field "
             f"of view ({fx0:.4g}..{fx1:.4g}, {fy0:.4g}..{fy1:.4g} µm); enlarge the field"
         )
-    x, y = fov.axes_um()
-    xx, yy = np.meshgrid(x, y)
-    under = shapely.contains_xy(cell, xx, yy)
-    inside = shapely.contains_xy(vic, xx, yy)
+    under = _contains(cell, fov)
+    inside = _contains(vic, fov)
     return Regions(
         fov=fov,
         under=under,

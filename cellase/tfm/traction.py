@@ -308,11 +308,25 @@ class TractionField:
 
         As ``CoupledResult.dipole_moment`` (:func:`first_moment`; there x
         is about the FA centroid): for tractions in balance it does not
-        depend on the origin.
+        depend on the origin. ``first_moment(self.points, t Δ², centre)``,
+        summed separably on the grid: ``M_xj = Σ_col (x − c_x) Σ_row t_j Δ²``
+        and ``M_yj = Σ_row (y − c_y) Σ_col t_j Δ²``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> t = np.random.default_rng(0).normal(size=(2, 5, 6))
+        >>> tf = TractionField(t, pixel_um=0.5, origin=(1.0, -2.0))
+        >>> forces = t.reshape(2, -1).T * tf.pixel_area
+        >>> ref = first_moment(tf.points.reshape(-1, 2), forces, tf.centre)
+        >>> bool(np.allclose(tf.dipole_moment, ref, rtol=1e-12, atol=1e-14))
+        True
         """
-        pts = self.points.reshape(-1, 2)
-        forces = self.traction.reshape(2, -1).T * self.pixel_area
-        return first_moment(pts, forces, self.centre)
+        x, y = self.axes_um()
+        c = self.centre
+        along_x = self.traction.sum(axis=1) @ (x - c[0])  # (2,): Σ (x − c_x) t_j
+        along_y = self.traction.sum(axis=2) @ (y - c[1])
+        return np.stack([along_x, along_y]) * self.pixel_area
 
     @property
     def contractile_moment(self) -> float:
