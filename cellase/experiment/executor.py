@@ -60,9 +60,30 @@ def ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _quiet_cancelled_futures(args) -> None:
+    """``threading.excepthook`` that drops one CPython < 3.12 race, passes the rest on.
+
+    When a pool's workers are killed, its management thread marks the pending
+    futures broken — and raises ``InvalidStateError`` on those already
+    cancelled (fixed in CPython 3.12), printing a traceback after a clean
+    Ctrl-C.
+    """
+    if not (
+        issubclass(args.exc_type, cf.InvalidStateError)
+        and "CANCELLED" in str(args.exc_value)
+        and type(args.thread).__name__ == "_ExecutorManagerThread"
+    ):
+        _EXCEPTHOOK(args)
+
+
+_EXCEPTHOOK = threading.excepthook
+
+
 def _abandon(owned) -> None:
     """Stop an owned executor now: queued cases are dropped, running ones killed."""
     if isinstance(owned, cf.ProcessPoolExecutor):
+        if sys.version_info < (3, 12):
+            threading.excepthook = _quiet_cancelled_futures
         # the running cases are abandoned: a rerun redoes them (nothing of theirs was written);
         # Python < 3.14 has no public way to stop a pool's workers
         workers = getattr(owned, "_processes", None) or {}
