@@ -137,9 +137,10 @@ def test_ctrl_c_is_clean(tmp_path):
     """SIGINT to the whole process group (a terminal's Ctrl-C) during a 2-worker run."""
     out = tmp_path / "r.h5"
     sets = [a for k, v in SMALL.items() for a in ("--set", f"{k}={json.dumps(v)}")]
-    # enough cases that the job is still running when the interruption arrives (small cells
-    # take about a second per case: with 3 cells the job could finish first)
-    cmd = [sys.executable, "-m", "cellase", "tfm", "--cells", "8", "--seed", "4", *sets]
+    # enough cases that the job is still running when the interruption arrives: a small
+    # cell's case takes well under a second now, and under CI's load 3 or 8 cells (6, 16
+    # cases) could finish between the first saved case and the signal
+    cmd = [sys.executable, "-m", "cellase", "tfm", "--cells", "30", "--seed", "4", *sets]
     cmd += ["--marker-sets", "1", "--no-figures", "--workers", "2", "--no-progress"]
     cmd += ["--out", str(out)]
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(TESTS.parent)}
@@ -164,12 +165,12 @@ def test_ctrl_c_is_clean(tmp_path):
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     saved = _complete(out)
-    assert 1 <= saved < 16
-    line = f"interrupted: {saved} of 16 cases saved in {out}; rerun the same command to resume"
+    assert 1 <= saved < 60
+    line = f"interrupted: {saved} of 60 cases saved in {out}; rerun the same command to resume"
     assert err.strip().splitlines() == [line]
     print(f"Ctrl-C to exit: {seconds:.1f} s")  # shown with -s
     rerun = subprocess.run(cmd, env=env, capture_output=True, timeout=600)
-    assert rerun.returncode == 0 and _complete(out) == 16
+    assert rerun.returncode == 0 and _complete(out) == 60
 
 
 def _complete(path) -> int:
