@@ -142,14 +142,20 @@ def _rss_gb(pid: int) -> float:
 
 
 def _child(
-    *args: str, max_rss_gb: float | None = None, log: bool = False, env: dict | None = None
+    *args: str,
+    max_rss_gb: float | None = None,
+    log: bool = False,
+    env: dict | None = None,
+    script: str = __file__,
 ) -> dict:
-    """Run ``one(*args)`` in a child process; kill it if it passes *max_rss_gb*.
+    """Run ``one(*args)`` of *script* in a child process; kill it if it passes *max_rss_gb*.
 
     *log*: the child's stderr (its Newton log) goes to this process's stderr.
-    *env*: more environment variables for the child.
+    *env*: more environment variables for the child. *script*: a benchmark
+    with the same ``--one`` protocol (``benchmarks/monolayer_coupled.py``).
+    The child's last stdout line is its JSON result.
     """
-    cmd = [sys.executable, __file__, "--one", *args]
+    cmd = [sys.executable, script, "--one", *args]
     env = {**os.environ, **(env or {}), **({"CELLASE_BENCH_LOG": "1"} if log else {})}
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         proc = subprocess.Popen(cmd, stdout=out, stderr=None if log else err, text=True, env=env)

@@ -16,12 +16,14 @@ from __future__ import annotations
 
 from . import build, experiment, io, law, materials, study, substrate, tfm, topology
 from .coupling import CoupledResult, couple
+from .loading import Prestretch
 from .relaxation import RelaxResult, relax
 from .topology import summary
 from .version import __version__
 
 __all__ = [
     "CoupledResult",
+    "Prestretch",
     "RelaxResult",
     "__version__",
     "build",

@@ -95,18 +95,23 @@ from numpy.typing import ArrayLike, NDArray
 
 from .calculators import NetworkCalculator
 from .checks import check_tolerance
+from .coupling_krylov import KRYLOV_MIN_FA, krylov_coupled
 from .errors import ConvergenceError, ParameterError, TopologyError
 from .linalg import factorize
+from .loading import Prestretch, as_prestretch
 from .optimize import CHOLMOD_MODE, Newton
-from .relaxation import RelaxResult, fa_stretch, relax
+from .relaxation import RelaxResult, relax
+from .substrate.analytic import HalfSpace, Layer
 from .substrate.base import BoundSubstrate, SubstrateModel, first_moment
 from .substrate.calculator import SubstrateCalculator
 from .substrate.linearized import LinearizedSubstrate
+from .substrate.mesh import MeshSubstrate
 
 __all__ = ["LM_SEARCHES", "METHODS", "CoupledResult", "LinearizedSubstrate", "couple"]
 
-#: Methods of :func:`couple`.
-METHODS = ("monolithic", "lm")
+#: Methods of :func:`couple` ("auto": "krylov" from :data:`KRYLOV_MIN_FA` FAs on a HalfSpace
+#: or Layer, else "monolithic").
+METHODS = ("auto", "monolithic", "lm", "krylov")
 
 #: Step searches of ``couple(method="lm")`` (the first is the default; module docstring).
 LM_SEARCHES = ("subspace", "two-term", "line", "none")
@@ -159,6 +164,8 @@ class CoupledResult:
     history_time : list of float
         Seconds since the call began at each history entry (the set-up —
         the rigid relaxation and binding the substrate — comes first).
+    load : Prestretch
+        The load case (:mod:`cellase.loading`); ``area_strain`` is its area strain.
     start : RelaxResult
         The uncoupled start (the cell relaxed on its FAs held at λX), to pass
         as ``couple(..., start=)`` for another method on the same cell and
@@ -191,6 +198,7 @@ class CoupledResult:
     history_time: list[float] = field(default_factory=list)
     extra: dict = field(default_factory=dict)
     start: RelaxResult | None = field(default=None, repr=False)
+    load: Prestretch = field(default_factory=Prestretch)
 
     def __repr__(self) -> str:
         return (
@@ -274,10 +282,10 @@ def _bind(
                 f"the bound substrate has {substrate.n_fa} FAs at other positions than the "
                 f"cell's {len(fa)} FA nodes; pass the model (e.g. Layer()) to bind it here"
             )
-        if substrate.prestretch.area_strain != float(area_strain):
+        if as_prestretch(area_strain).key != substrate.prestretch.key:
             raise ParameterError(
                 f"area_strain = {area_strain!r} differs from the bound substrate's "
-                f"({substrate.prestretch.area_strain:g})"
+                f"({substrate.prestretch.label})"
             )
         return substrate
     if not isinstance(substrate, SubstrateModel):
@@ -285,14 +293,39 @@ def _bind(
             "substrate must be a cellase.substrate model (HalfSpace(), Layer(), FEBlock()) "
             f"or a bound substrate, not {type(substrate).__name__}"
         )
+    return substrate.bind(ref, _orientations(orientations, rigid_forces), area_strain)
+
+
+def _orientations(orientations, rigid_forces):
+    """The ``orientations`` argument of :func:`couple` resolved ("forces": the rigid FA forces)."""
     if isinstance(orientations, str):
         if orientations != "forces":
             raise ParameterError(
                 f"orientations = {orientations!r}; expected 'forces', None (towards the FA "
                 "centroid) or (n_FA,) angles / (n_FA, 2) vectors"
             )
-        orientations = rigid_forces
-    return substrate.bind(ref, orientations, area_strain)
+        return rigid_forces
+    return orientations
+
+
+def _bind_mesh(cell: Atoms, substrate, area_strain: float, orientations, rigid_forces):
+    """The substrate of ``method="krylov"``: a :class:`MeshSubstrate` (matrix-free)."""
+    if isinstance(substrate, MeshSubstrate):
+        return _bind(cell, substrate, area_strain, orientations, rigid_forces)
+    fa = np.flatnonzero(cell.arrays["fa"])
+    ref = np.asarray(cell.arrays["reference"], float)[fa, :2]
+    return MeshSubstrate(substrate, ref, _orientations(orientations, rigid_forces), area_strain)
+
+
+def _open_log(logfile):
+    """A file object for a log name ("-": stdout) or a file object, or None."""
+    if logfile is None or hasattr(logfile, "write"):
+        return logfile
+    if logfile == "-":
+        import sys
+
+        return sys.stdout
+    return open(logfile, "a")  # noqa: SIM115 - closed with the process, as ASE's logfiles
 
 
 def _check_start(start, cell: Atoms, area_strain: float) -> RelaxResult:
@@ -309,9 +342,9 @@ def _check_start(start, cell: Atoms, area_strain: float) -> RelaxResult:
             f"start relaxes another network ({len(start.atoms)} nodes, {len(start.fa_indices)} "
             f"FAs) than the cell ({len(cell)} nodes, {len(fa)} FAs)"
         )
-    if start.area_strain != float(area_strain):
+    if start.load.key != as_prestretch(area_strain).key:
         raise ParameterError(
-            f"start was relaxed at area_strain = {start.area_strain:g}, not {area_strain:g}"
+            f"start was relaxed at {start.load.label}, not {as_prestretch(area_strain).label}"
         )
     return start
 
@@ -349,7 +382,8 @@ def _result(work, sub, fa, method, area_strain, history, its, t0, tol, damping=0
         wall_time=time.perf_counter() - t0,
         converged=bool(r_cell < tol and res_net < tol),
         method=method,
-        area_strain=float(area_strain),
+        area_strain=as_prestretch(area_strain).area_strain,
+        load=as_prestretch(area_strain),
         energy_cell=e_c,
         energy_substrate=float(sub.energy(u)),
         damping=damping,
@@ -584,7 +618,7 @@ def couple(
     cell: Atoms,
     substrate: SubstrateModel | BoundSubstrate,
     area_strain: float = 0.0,
-    method: str = "monolithic",
+    method: str = "auto",
     tol: float = 1e-6,
     *,
     max_iter: int | None = None,
@@ -606,20 +640,26 @@ def couple(
     substrate : SubstrateModel or BoundSubstrate
         E.g. ``cellase.substrate.Layer()``; bound here to the cell's FA
         reference positions (with the pre-stretch of the load case).
-    area_strain : float
+    area_strain : float or Prestretch
         Substrate area strain of the load case (0.0 or 0.1 in SPEC §4): the
         substrate is pre-stretched equibiaxially, the FAs start at
-        ``√(1 + ε_A) X``.
-    method : {"monolithic", "lm"}
-        Exact monolithic minimisation (default) or the reference's staggered
-        Levenberg–Marquardt scheme (module docstring).
+        ``√(1 + ε_A) X``; or a :class:`~cellase.loading.Prestretch` (e.g.
+        ``Prestretch(uniaxial=0.2)``: stretched along x).
+    method : {"auto", "monolithic", "lm", "krylov"}
+        Exact monolithic minimisation, the reference's staggered
+        Levenberg–Marquardt scheme (module docstring), or the matrix-free
+        Newton–Krylov path for monolayers (:mod:`cellase.coupling_krylov`:
+        a HalfSpace or Layer applied by FFT, the dense FA block never
+        formed). "auto" (default): "krylov" from
+        :data:`~cellase.coupling_krylov.KRYLOV_MIN_FA` FAs on a HalfSpace or
+        Layer, else "monolithic".
     tol : float
         Target R_cell [nN] (also the network's own residual; default 1e-6);
         finite and > 0.
     max_iter : int, optional
         Iteration cap: Newton steps (monolithic, linear substrate; default
-        1000), outer re-linearisations (nonlinear substrate; default 20) or
-        LM iterations (default 10, as in the reference).
+        1000; krylov: coupled steps, default 100), outer re-linearisations
+        (nonlinear substrate; default 20) or LM iterations (default 10, as in the reference).
     orientations : "forces", None or array_like
         Patch orientations when a model is bound here: "forces" (default) —
         along the FA forces of the rigid-substrate relaxation; None — towards
@@ -679,9 +719,18 @@ def couple(
         raise ParameterError(f"fd_step = {fd_step!r} must be a positive length [µm]")
     if max_iter is not None and max_iter < 0:
         raise ParameterError(f"max_iter = {max_iter!r} must be >= 0")
-    fa_stretch(area_strain)  # validates
+    as_prestretch(area_strain)  # validates
     if "fa" not in cell.arrays or not np.any(cell.arrays["fa"]):
         raise TopologyError("the cell has no FA nodes (atoms.arrays['fa']): nothing to couple")
+    green = isinstance(substrate, (HalfSpace, Layer, MeshSubstrate))
+    if method == "auto":
+        n_fa = int(np.count_nonzero(cell.arrays["fa"]))
+        method = "krylov" if green and n_fa >= KRYLOV_MIN_FA else "monolithic"
+    if method == "krylov" and not green:
+        raise ParameterError(
+            "method='krylov' needs a HalfSpace() or Layer() (applied matrix-free), not "
+            f"{type(substrate).__name__}; use method='monolithic' for it"
+        )
     t0 = time.perf_counter()
     # both methods start from the cell relaxed on its FAs at λX (the uncoupled problem), aimed
     # at 0.1 tol; a start that stalls short of that (Newton can cycle near 1e-7 nN on bonds at
@@ -696,10 +745,28 @@ def couple(
             f"{rigid.n_iter} iterations at a residual of {rigid.residual:.3e} nN > "
             f"tol = {tol:g} nN"
         )
-    sub = _bind(cell, substrate, area_strain, orientations, rigid.fa_forces)
+    if method == "krylov":
+        sub = _bind_mesh(cell, substrate, area_strain, orientations, rigid.fa_forces)
+    else:
+        sub = _bind(cell, substrate, area_strain, orientations, rigid.fa_forces)
     work = rigid.atoms.copy()  # prepared, relaxed, FAs held by FixAtoms; no calculator
     fa = rigid.fa_indices
-    if method == "monolithic":
+    if method == "krylov":
+        cap = 100 if max_iter is None else max_iter
+        history = _Trace()
+        its, history, extra = krylov_coupled(
+            work,
+            sub,
+            fa,
+            rigid.fa_forces,
+            tol,
+            cap,
+            interior_eta=INTERIOR_ETA,
+            logfile=_open_log(logfile),
+            history=history,
+        )
+        damp = 0.0
+    elif method == "monolithic":
         cap = max_iter if max_iter is not None else (1000 if sub.linear else 20)
         its, history, extra = _monolithic(work, sub, fa, tol, cap, logfile)
         damp = 0.0
@@ -709,9 +776,9 @@ def couple(
         damp = damping
     res = _result(work, sub, fa, method, area_strain, history, its, t0, tol, damp, **extra)
     res.start = rigid
-    if method == "monolithic" and not res.converged and raise_on_failure:
+    if method in ("monolithic", "krylov") and not res.converged and raise_on_failure:
         raise ConvergenceError(
-            f"couple(method='monolithic') stopped after {its} iterations at R_cell = "
+            f"couple(method={method!r}) stopped after {its} iterations at R_cell = "
             f"{res.R_cell:.3e} nN (network residual {res.residual_network:.3e} nN) > "
             f"tol = {tol:g} nN"
         )

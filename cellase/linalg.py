@@ -247,6 +247,11 @@ class SPDFactor:
     cholmod_mode : {"auto", "supernodal", "simplicial"}
         CHOLMOD's factorisation mode (default ``"auto"``: CHOLMOD chooses).
         ``"supernodal"`` (LLᵀ) is certain to refuse an indefinite matrix.
+    perm : ndarray of int, optional
+        SuperLU: a fill-reducing symmetric permutation to factorise
+        ``A[perm][:, perm]`` in (e.g. :func:`cellase.ordering.nested_dissection`)
+        instead of SuperLU's minimum degree; solves are permuted back.
+        CHOLMOD orders by itself and ignores it.
 
     Attributes
     ----------
@@ -281,8 +286,10 @@ class SPDFactor:
         check_pd: bool = True,
         symbolic: SymbolicCache | None = None,
         cholmod_mode: str = "auto",
+        perm: NDArray | None = None,
     ):
         self.backend = resolve_backend(backend)
+        self._perm = None
         if self.backend == "amg":
             raise ParameterError(
                 "SPDFactor is a direct factorisation; backend 'amg' is iterative: use "
@@ -299,10 +306,15 @@ class SPDFactor:
             except _CholmodNotPD as exc:
                 raise NotPositiveDefiniteError(str(exc)) from None
             return
+        spec = "MMD_AT_PLUS_A"
+        if perm is not None:  # a given fill-reducing order (cellase.ordering), used as is
+            self._perm = np.asarray(perm, dtype=np.int64)
+            a = a[self._perm][:, self._perm].tocsc()
+            spec = "NATURAL"
         try:
             self._factor = spla.splu(
                 a,
-                permc_spec="MMD_AT_PLUS_A",
+                permc_spec=spec,
                 diag_pivot_thresh=0.0,
                 options={"SymmetricMode": True},
             )
@@ -319,7 +331,11 @@ class SPDFactor:
         """The solution x of ``A x = b``; b of shape (n,) or (n, k)."""
         if self.backend == "cholmod":
             return self._factor(b)
-        return self._factor.solve(b)
+        if self._perm is None:
+            return self._factor.solve(b)
+        x = np.empty_like(np.asarray(b, dtype=float))
+        x[self._perm] = self._factor.solve(np.asarray(b, dtype=float)[self._perm])
+        return x
 
     __call__ = solve
 
@@ -705,6 +721,7 @@ def factorize(
     symbolic: SymbolicCache | None = None,
     cholmod_mode: str = "auto",
     rtol: float | None = None,
+    perm: NDArray | None = None,
 ) -> SPDFactor | AMGSolver:
     """Factorise a sparse SPD matrix: :class:`SPDFactor`, or :class:`AMGSolver` for ``"amg"``.
 
@@ -735,4 +752,6 @@ def factorize(
             return AMGSolver(a, check_pd=check_pd, rtol=rtol)
         AMG_COUNTERS["direct"] += 1
         backend = "auto"
-    return SPDFactor(a, backend, check_pd=check_pd, symbolic=symbolic, cholmod_mode=cholmod_mode)
+    return SPDFactor(
+        a, backend, check_pd=check_pd, symbolic=symbolic, cholmod_mode=cholmod_mode, perm=perm
+    )

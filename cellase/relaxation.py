@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -14,8 +13,9 @@ from ase.constraints import FixAtoms
 from numpy.typing import NDArray
 
 from .calculators import NetworkCalculator
-from .checks import check_area_strain, check_tolerance
+from .checks import check_tolerance
 from .errors import ConvergenceError, ParameterError, TopologyError
+from .loading import Prestretch, as_prestretch
 from .optimize import Newton
 from .topology import get_topology
 
@@ -95,6 +95,8 @@ class RelaxResult:
     edge_forces : ndarray, shape (n_edge, 2)
         Force the network exerts on each of them [nN]; with ``fa_forces`` it
         sums to zero.
+    load : Prestretch
+        The load case (:mod:`cellase.loading`: equibiaxial or uniaxial).
     """
 
     atoms: Atoms
@@ -109,6 +111,7 @@ class RelaxResult:
     engine: str
     edge_indices: NDArray = field(default_factory=lambda: np.empty(0, dtype=np.int64))
     edge_forces: NDArray = field(default_factory=lambda: np.empty((0, 2)))
+    load: Prestretch = field(default_factory=Prestretch)
 
     def __repr__(self) -> str:
         return (
@@ -126,14 +129,17 @@ class RelaxResult:
 
 def fa_stretch(area_strain: float) -> float:
     """Linear stretch ``√(1 + ε_A)`` of an equibiaxial area strain ε_A."""
-    return math.sqrt(1.0 + check_area_strain(area_strain))
+    return as_prestretch(area_strain).stretch
 
 
-def prepare(atoms: Atoms, area_strain: float = 0.0, fixed_edge: bool = False) -> Atoms:
+def prepare(
+    atoms: Atoms, area_strain: float | Prestretch = 0.0, fixed_edge: bool = False
+) -> Atoms:
     """The initial state of the cell problem, as a new Atoms.
 
     Every node is mapped affinely from its reference position X to
-    ``√(1 + ε_A) X`` — the equibiaxial substrate stretch about the origin of
+    ``√(1 + ε_A) X`` (a uniaxial :class:`~cellase.loading.Prestretch`:
+    ``diag(λ_x, λ_y) X``) — the substrate stretch about the origin of
     the cell's frame (the generators put the membrane polygon's area centroid,
     or a monolayer's domain centre, at the origin) — so the FA nodes carry
     their prescribed displacement ``u₀ = (√(1 + ε_A) − 1) X`` (SPEC §4), and
@@ -145,14 +151,15 @@ def prepare(atoms: Atoms, area_strain: float = 0.0, fixed_edge: bool = False) ->
     ----------
     atoms : ase.Atoms
         A cell or monolayer network (not modified).
-    area_strain : float
-        Equibiaxial substrate area strain ε_A (> -1).
+    area_strain : float or Prestretch
+        Equibiaxial substrate area strain ε_A (> -1), or a load case of
+        :mod:`cellase.loading` (e.g. ``Prestretch(uniaxial=0.2)``).
     fixed_edge : bool
         Monolayers: also hold the membrane nodes on the domain boundary
         (``atoms.arrays["domain_edge"]``) at their stretched positions, as if
         the monolayer continued beyond the domain.
     """
-    stretch = fa_stretch(area_strain)
+    stretches = np.asarray(as_prestretch(area_strain).stretches)
     get_topology(atoms)  # raises a clear error for Atoms without bonds
     if "fa" not in atoms.arrays or not np.any(atoms.arrays["fa"]):
         raise TopologyError("the network has no FA nodes (atoms.arrays['fa']): nothing holds it")
@@ -167,7 +174,9 @@ def prepare(atoms: Atoms, area_strain: float = 0.0, fixed_edge: bool = False) ->
     out = atoms.copy()
     ref = np.asarray(out.arrays["reference"], float)
     out.set_constraint()
-    out.set_positions(stretch * ref, apply_constraint=False)
+    pos = ref.copy()
+    pos[:, :2] *= stretches
+    out.set_positions(pos, apply_constraint=False)
     out.set_constraint(FixAtoms(mask=held))
     return out
 
@@ -198,10 +207,12 @@ def relax(
     ----------
     atoms : ase.Atoms
         A network from :mod:`cellase.build` (not modified).
-    area_strain : float
+    area_strain : float or Prestretch
         Equibiaxial substrate area strain ε_A: 0.0 or 0.1 in SPEC §4 (any
         value > -1). FAs are displaced by ``(√(1 + ε_A) − 1) X`` about the
-        origin of the cell's frame (see :func:`prepare`).
+        origin of the cell's frame (see :func:`prepare`). A
+        :class:`~cellase.loading.Prestretch` for other load cases
+        (``Prestretch(uniaxial=0.2)``).
     engine : {"auto", "newton", "fire", "lbfgs", "lammps", "lammps-fire", "lammps-mpi"}
         ``"auto"`` (default): the fastest engine measured,
         :data:`DEFAULT_ENGINE`, for cells and monolayers.
@@ -264,7 +275,8 @@ def relax(
         raise ParameterError(f"engine {engine!r} is not known; valid: {', '.join(ENGINES)}")
     fmax = check_tolerance(fmax, "fmax")  # finite (inf would "converge" at any residual)
     engine = DEFAULT_ENGINE if engine == "auto" else engine
-    work = prepare(atoms, area_strain, fixed_edge=fixed_edge)
+    load = as_prestretch(area_strain)
+    work = prepare(atoms, load, fixed_edge=fixed_edge)
     if engine in ("lammps", "lammps-fire"):
         from .calculators import LammpsCalculator
 
@@ -337,8 +349,9 @@ def relax(
         wall_time=wall,
         converged=converged,
         energy=float(work.get_potential_energy()),
-        area_strain=float(area_strain),
+        area_strain=load.area_strain,
         engine=engine,
         edge_indices=edge_idx,
         edge_forces=forces[edge_idx].copy(),
+        load=load,
     )

@@ -88,7 +88,7 @@ def test_a_given_start_and_bound_substrate_are_reused(cell, layer_runs):
     again = cellase.couple(cell, res.substrate, 0.1, start=res.start)
     assert again.start is res.start and again.substrate is res.substrate
     np.testing.assert_array_equal(again.fa_forces_cell, res.fa_forces_cell)
-    with pytest.raises(ParameterError, match="relaxed at area_strain = 0.1, not 0"):
+    with pytest.raises(ParameterError, match="relaxed at ε_A = 10 %, not ε_A = 0 %"):
         cellase.couple(cell, Layer(), 0.0, start=res.start)
     other = cellase.build.endothelial_cell(params=SMALL, seed=3)
     with pytest.raises(ParameterError, match="another network"):

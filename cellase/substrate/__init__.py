@@ -42,6 +42,7 @@ from .base import (
 from .calculator import SubstrateCalculator
 from .fem import FEBlock
 from .linearized import LinearizedSubstrate
+from .mesh import MeshCompliance, MeshSubstrate
 
 __all__ = [
     "BoundSubstrate",
@@ -51,6 +52,8 @@ __all__ = [
     "Layer",
     "LinearBoundSubstrate",
     "LinearizedSubstrate",
+    "MeshCompliance",
+    "MeshSubstrate",
     "Prestretch",
     "SubstrateCalculator",
     "SubstrateModel",

@@ -54,16 +54,15 @@ Implementing a model
 
 from __future__ import annotations
 
-import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from ..checks import as_points, check_area_strain
+from ..checks import as_points
 from ..errors import GeometryError, ParameterError
+from ..loading import Prestretch, as_prestretch
 
 __all__ = [
     "BoundSubstrate",
@@ -167,53 +166,6 @@ def orientation_angles(orientations: ArrayLike | None, positions: NDArray) -> ND
     return ang
 
 
-# -- pre-stretch -------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Prestretch:
-    r"""An equibiaxial pre-stretch of the substrate (the 10 % load case, SPEC §4–5).
-
-    For the linear analytic models the pre-stretch is the homogeneous
-    background field ``u_pre(X) = (√(1 + ε_A) − 1) X`` about the origin of
-    the cell's frame; the cell-induced displacements add to it (linear
-    superposition), and the FA compliance is that of the unstretched
-    substrate. A nonlinear model (the FE block) subclasses this to carry its
-    solved pre-stretched state.
-
-    Parameters
-    ----------
-    area_strain : float
-        Surface area strain ε_A (> −1); the linear stretch is ``√(1 + ε_A)``.
-
-    Examples
-    --------
-    >>> p = Prestretch(0.1)
-    >>> round(p.stretch, 6)
-    1.048809
-    >>> p.displacement([[10.0, 0.0]]).round(6).tolist()
-    [[0.488088, 0.0]]
-    """
-
-    area_strain: float = 0.0
-
-    def __post_init__(self):
-        object.__setattr__(self, "area_strain", check_area_strain(self.area_strain))
-
-    @property
-    def stretch(self) -> float:
-        """The linear stretch λ = √(1 + ε_A)."""
-        return math.sqrt(1.0 + self.area_strain)
-
-    def displacement(self, points: ArrayLike) -> NDArray[np.float64]:
-        """Background displacement ``(λ − 1) X`` [µm] at reference points X (..., 2)."""
-        return (self.stretch - 1.0) * as_points(points, "points")
-
-    def positions(self, points: ArrayLike) -> NDArray[np.float64]:
-        """Pre-stretched positions ``λ X`` [µm] of reference points X (..., 2)."""
-        return self.stretch * as_points(points, "points")
-
-
 # -- the interface ---------------------------------------------------------------------
 
 
@@ -228,9 +180,10 @@ class SubstrateModel(ABC):
     #: Full lengths of the FA patch's major and minor axes [µm] (SPEC §5: 2 × 1 µm).
     patch_size: tuple[float, float] = (2.0, 1.0)
 
-    def prestretch(self, area_strain: float = 0.0) -> Prestretch:
-        """The equibiaxial pre-stretch state for surface area strain ``area_strain``."""
-        return Prestretch(area_strain)
+    def prestretch(self, area_strain: float | Prestretch = 0.0) -> Prestretch:
+        """The pre-stretch state of a load case: an equibiaxial area strain or a
+        :class:`~cellase.loading.Prestretch` (e.g. ``Prestretch(uniaxial=0.2)``)."""
+        return as_prestretch(area_strain)
 
     @abstractmethod
     def bind(

@@ -18,7 +18,8 @@ from ase.calculators.calculator import Calculator, all_changes
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ParameterError, TopologyError
-from .base import BoundSubstrate, Prestretch, SubstrateModel
+from ..loading import as_prestretch
+from .base import BoundSubstrate, SubstrateModel
 
 __all__ = ["SubstrateCalculator"]
 
@@ -100,7 +101,7 @@ class SubstrateCalculator(Calculator):
         self.area_strain = (
             model.prestretch.area_strain
             if isinstance(model, BoundSubstrate)
-            else Prestretch(0.0 if area_strain is None else area_strain).area_strain
+            else as_prestretch(0.0 if area_strain is None else area_strain).area_strain
         )
         self.orientations = orientations
         self._bound: BoundSubstrate | None = model if isinstance(model, BoundSubstrate) else None

@@ -19,8 +19,9 @@ from numpy.typing import ArrayLike, NDArray
 from ...checks import as_points, check_patch_size, check_positive
 from ...errors import GeometryError, ParameterError
 from ...linalg import SymbolicCache, check_backend, factorize, resolve_backend
+from ...loading import as_prestretch
 from ..analytic import C10, D1
-from ..base import BoundSubstrate, Prestretch, SubstrateModel
+from ..base import BoundSubstrate, SubstrateModel
 from ..neohookean import NeoHookeanBoxes, homogeneous_stretch
 from .assembly import assemble_stiffness
 from .mesh import (
@@ -202,7 +203,7 @@ class FEBlock(SubstrateModel):
 
     def thickness_stretch(self, area_strain: float) -> float:
         """λ_z of the homogeneous pre-stretched block (traction-free top) at area strain ε_A."""
-        lam = Prestretch(area_strain).stretch
+        lam = as_prestretch(area_strain).stretch  # equibiaxial only (the FE block's state)
         if self.material == "neo-hookean":
             return homogeneous_stretch(lam, 0.5 * self.mu, 2.0 / self.kappa)
         lam_e = 3.0 * self.kappa - 2.0 * self.mu  # linear: ε_zz = −2λ_L/(λ_L + 2μ) ε_xx

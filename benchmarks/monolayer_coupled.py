@@ -1,0 +1,271 @@
+"""Benchmark: monolayers on a soft substrate (issue 20) — the matrix-free FA compliance and
+the Newton–Krylov coupled equilibrium.
+
+1. ``validate`` (default part 1): :class:`cellase.substrate.MeshCompliance`
+   against the dense FA compliance (``model.bind(...).compliance()``) on the FA
+   sets of 1-, 5- and 20-cell monolayers (the reference's cell density, seed
+   0), Layer (100 µm) and HalfSpace, at mesh spacings ξ/4 … ξ/8 (ξ = 6 µm):
+   largest FA-displacement error relative to the largest displacement, for
+   random loads; set-up and one application against the dense assembly and
+   one dense matrix–vector product.
+2. ``couple`` (part 2): ``cellase.couple(monolayer, Layer(), ε_A)`` with
+   ``method="krylov"`` on monolayers of ``--cells`` (default 5, 20, 203) cells
+   at 0 % and 10 %, each in a child process of its own (peak resident memory
+   is that run's): the rigid start (relax to 0.1 tol), binding the substrate
+   (the operator's set-up), the coupled steps with their GMRES iterations and
+   R_cell history, wall time, peak RSS. Up to ``--dense-max`` cells (default
+   20) the dense monolithic path is run on the same start and the two
+   equilibria compared (FA forces, FA displacements), and the Krylov answer's
+   residual is evaluated with the dense substrate.
+
+Run ``python benchmarks/monolayer_coupled.py`` (about 30 min on 2 cores;
+``--quick``: 1- and 5-cell monolayers only, ~3 min). Run it with the
+repository on ``PYTHONPATH`` (or cellase installed editable).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from monolayer import AREA_PER_CELL, _child  # noqa: E402
+
+XI = 6.0
+
+
+def _build(n_cells: int, seed: int):
+    from cellase.build import monolayer
+
+    return monolayer(n_cells=n_cells, area=n_cells * AREA_PER_CELL, seed=seed)
+
+
+def _fa_set(layer):
+    from cellase.substrate import orientation_angles
+
+    fa = np.flatnonzero(layer.arrays["fa"])
+    pos = layer.arrays["reference"][fa, :2]
+    return pos, orientation_angles(None, pos)
+
+
+def validate(n_cells: int, seed: int) -> list[dict]:
+    """Part 1 on one monolayer's FA set: rows of (model, spacing, error, times)."""
+    from cellase.substrate import HalfSpace, Layer, MeshCompliance
+
+    pos, ang = _fa_set(_build(n_cells, seed))
+    rng = np.random.default_rng(0)
+    f = rng.normal(size=2 * len(pos))
+    rows = []
+    for model in (Layer(), HalfSpace()):
+        t0 = time.perf_counter()
+        dense = model.bind(pos, ang).compliance()
+        t_dense = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        ref = dense @ f
+        t_dense_mv = time.perf_counter() - t0
+        del dense
+        for ratio in (4, 5, 6, 8):
+            t0 = time.perf_counter()
+            op = MeshCompliance(model, pos, ang, xi=XI, spacing=XI / ratio)
+            t_setup = time.perf_counter() - t0
+            times = []
+            for _ in range(3):
+                t0 = time.perf_counter()
+                u = op.matvec(f)
+                times.append(time.perf_counter() - t0)
+            rows.append(
+                dict(
+                    cells=n_cells,
+                    n_fa=len(pos),
+                    model=type(model).__name__,
+                    ratio=ratio,
+                    mesh=list(op.mesh_shape),
+                    pairs=op.n_pairs,
+                    err=float(np.abs(u - ref).max() / np.abs(ref).max()),
+                    setup_s=t_setup,
+                    matvec_s=float(np.median(times)),
+                    dense_s=t_dense,
+                    dense_matvec_s=t_dense_mv,
+                )
+            )
+    return rows
+
+
+def one(n_cells: int, seed: int, strain: float, dense_max: int, path: str = "") -> dict:
+    """Part 2: one coupled case in this process."""
+    import cellase
+    from cellase import io
+    from cellase.substrate import Layer
+
+    out: dict = {"cells": n_cells, "strain": strain}
+    t0 = time.perf_counter()
+    if path and os.path.exists(path):
+        layer = io.read(path)
+    else:
+        layer = _build(n_cells, seed)
+        if path:
+            io.write(path, layer)
+    out["build_s"] = time.perf_counter() - t0
+    out["nodes"], out["n_fa"] = len(layer), int(layer.arrays["fa"].sum())
+    t0 = time.perf_counter()
+    start = cellase.relax(layer, strain, fmax=1e-7, warn=False)
+    out.update(rigid_s=time.perf_counter() - t0, rigid_iter=start.n_iter)
+    log = sys.stderr if os.environ.get("CELLASE_BENCH_LOG") else None
+    t0 = time.perf_counter()
+    res = cellase.couple(layer, Layer(), strain, method="krylov", start=start, logfile=log)
+    op = res.substrate.operator
+    out.update(
+        couple_s=time.perf_counter() - t0,
+        setup=op.setup_time,
+        mesh=list(op.mesh_shape),
+        pairs=op.n_pairs,
+        steps=res.iterations,
+        gmres=res.extra["gmres_iterations"],
+        step_s=res.extra["step_time"],
+        interior_steps=res.extra["interior_newton_steps"],
+        modified=res.extra["modified_steps"],
+        history=res.history,
+        history_time=res.history_time,
+        R_cell=res.R_cell,
+        residual_network=res.residual_network,
+        converged=res.converged,
+        mean_fa_force=res.mean_fa_force,
+        net_force=float(np.linalg.norm(res.fa_forces_cell.sum(axis=0))),
+    )
+    out["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    if n_cells <= dense_max:
+        dense = Layer().bind(res.substrate.positions, res.substrate.angles, strain)
+        r = dense.forces(res.fa_displacements) + res.fa_forces_cell
+        out["R_cell_dense_substrate"] = float(np.linalg.norm(r))
+        t0 = time.perf_counter()
+        mono = cellase.couple(layer, dense, strain, method="monolithic", start=start)
+        out.update(
+            dense_couple_s=time.perf_counter() - t0,
+            dense_R_cell=mono.R_cell,
+            dense_steps=mono.iterations,
+            fa_force_diff=float(np.abs(mono.fa_forces_cell - res.fa_forces_cell).max()),
+            fa_disp_diff=float(np.abs(mono.fa_displacements - res.fa_displacements).max()),
+            energy_diff=float(
+                (res.energy_cell + res.energy_substrate)
+                - (mono.energy_cell + mono.energy_substrate)
+            ),
+        )
+        out["peak_rss_with_dense_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1- and 5-cell monolayers only")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cells", default=None, help="part 2: cell counts, comma-separated")
+    ap.add_argument("--validate", default=None, help="part 1: cell counts, comma-separated")
+    ap.add_argument("--dense-max", type=int, default=20, help="compare with dense up to N cells")
+    ap.add_argument("--max-rss", type=float, default=15.0, help="kill a child above (GB)")
+    ap.add_argument("--save", default="", help="part 2: HDF5 path prefix to keep the networks")
+    ap.add_argument("--out", default=None, help="raw numbers as JSON")
+    ap.add_argument("--one", nargs="+", metavar="ARG", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one:
+        kind, *rest = args.one
+        if kind == "validate":
+            res = validate(int(rest[0]), int(rest[1]))
+        else:
+            n, seed, eps, dmax, *path = rest
+            res = one(int(n), int(seed), float(eps), int(dmax), *path)
+        print(json.dumps(res))
+        return
+    val_cells = args.validate or ("1,5" if args.quick else "1,5,20")
+    cells = args.cells or ("1,5" if args.quick else "5,20,203")
+    val = []
+    for n in val_cells.split(","):
+        print(f"# validate {n} cells", file=sys.stderr)
+        val += _child("validate", n, str(args.seed), script=__file__, max_rss_gb=args.max_rss)
+    cases = []
+    for n in cells.split(","):
+        path = f"{args.save}{n}.h5" if args.save else ""
+        for eps in (0.0, 0.1):
+            print(f"# couple {n} cells, ε_A = {eps}", file=sys.stderr)
+            extra = [path] if path else []
+            cases.append(
+                _child(
+                    "couple",
+                    n,
+                    str(args.seed),
+                    str(eps),
+                    str(args.dense_max),
+                    *extra,
+                    script=__file__,
+                    max_rss_gb=args.max_rss,
+                    log=True,
+                )
+            )
+    report(val, cases)
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump({"validate": val, "couple": cases}, fh, indent=2)
+
+
+def report(val: list[dict], cases: list[dict]) -> None:
+    print(f"\n## Matrix-free FA compliance against the dense one (ξ = {XI:g} µm, order 10)\n")
+    print(
+        "| cells | FAs | substrate | h | mesh | sparse pairs | max error (rel.) | set-up [s] | "
+        "apply [ms] | dense assembly [s] | dense apply [ms] |"
+    )
+    print("|---:|---:|---|---|---|---:|---:|---:|---:|---:|---:|")
+    for r in val:
+        print(
+            f"| {r['cells']} | {r['n_fa']} | {r['model']} | ξ/{r['ratio']} | "
+            f"{r['mesh'][0]}×{r['mesh'][1]} | {r['pairs']} | {r['err']:.1e} | "
+            f"{r['setup_s']:.2f} | {1e3 * r['matvec_s']:.1f} | {r['dense_s']:.1f} | "
+            f"{1e3 * r['dense_matvec_s']:.1f} |"
+        )
+    print("\n## Coupled monolayer on the Layer (method='krylov', tol 1e-6 nN)\n")
+    print(
+        "| cells | ε_A | nodes | FAs | rigid start [s] | operator set-up [s] | coupled steps "
+        "(GMRES its) | couple [s] | R_cell [nN] | network [nN] | Σ f_C [nN] | peak RSS [GB] |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|")
+    for c in cases:
+        setup = sum(c["setup"].values())
+        print(
+            f"| {c['cells']} | {c['strain']:g} | {c['nodes']} | {c['n_fa']} | "
+            f"{c['rigid_s']:.1f} | {setup:.1f} | {c['steps']} ({', '.join(map(str, c['gmres']))})"
+            f" | {c['couple_s']:.1f} | {c['R_cell']:.1e} | {c['residual_network']:.1e} | "
+            f"{c['net_force']:.1e} | {c['peak_rss_gb']:.2f} |"
+        )
+    dense = [c for c in cases if "dense_R_cell" in c]
+    if dense:
+        print("\n## Against the dense monolithic path (same start)\n")
+        print(
+            "| cells | ε_A | Krylov R_cell with the dense substrate [nN] | dense couple [s] | "
+            "dense steps | max FA force diff [nN] | max FA displacement diff [µm] | "
+            "energy (Krylov − dense) [nN·µm] |"
+        )
+        print("|---:|---:|---:|---:|---:|---:|---:|---:|")
+        for c in dense:
+            print(
+                f"| {c['cells']} | {c['strain']:g} | {c['R_cell_dense_substrate']:.1e} | "
+                f"{c['dense_couple_s']:.1f} | {c['dense_steps']} | {c['fa_force_diff']:.1e} | "
+                f"{c['fa_disp_diff']:.1e} | {c['energy_diff']:.2e} |"
+            )
+    print("\n## Convergence history (R_cell [nN] per coupled step; seconds since the call)\n")
+    for c in cases:
+        hist = ", ".join(
+            f"{h:.1e} ({t:.0f} s)" for h, t in zip(c["history"], c["history_time"], strict=False)
+        )
+        print(f"- {c['cells']} cells, ε_A = {c['strain']:g}: {hist}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,359 @@
+r"""Monolayers on a soft substrate: the coupled equilibrium without the dense FA block.
+
+``couple(monolayer, Layer(), method="krylov")`` (also what ``method="auto"``
+picks above :data:`KRYLOV_MIN_FA` FAs). The dense monolithic path of
+:mod:`cellase.coupling` puts the substrate's condensed FA stiffness — dense,
+2n × 2n — into the network's Hessian: 80 GB for the 50,000 FAs of a 203-cell
+monolayer. Here the substrate enters only through its compliance ``C``,
+applied matrix-free (:class:`~cellase.substrate.mesh.MeshCompliance`).
+
+**Unknowns and equations.** Node positions x and the FA loads t (the force
+each FA puts on the substrate, so the substrate pushes back with −t):
+
+* every node in equilibrium, ``r = f_net(x) − Pᵀ t = 0`` (P picks the FA
+  DOFs);
+* every FA where the substrate puts it, ``g = u(x) − C t = 0``, with u the
+  FA displacement from the pre-stretched position λX.
+
+At ``r = g = 0`` the FA balance of SPEC §6 holds exactly:
+``R = f_C + f_S = r_FA − C⁻¹ g``.
+
+**Newton step.** With K the network's Hessian, the step (dx, dt) solves
+
+.. math::  K\,dx + P^\mathsf{T} dt = r, \qquad P\,dx - C\,dt = -g .
+
+K alone is singular (the network floats: rigid motions), so both equations
+are shifted by the FAs' local self-stiffness W (the inverses of the exact
+2 × 2 self blocks of C): with ``A = K + Pᵀ W P`` (sparse, SPD, factorised
+once per step by :mod:`cellase.linalg`) and ``Z = P A⁻¹ Pᵀ``,
+
+.. math::  \big[C + Z\,(I - W C)\big]\,dt = g + P A^{-1}(r - P^\mathsf{T} W g),
+           \qquad dx = A^{-1}\big[r - P^\mathsf{T} W g + P^\mathsf{T}(W C - I)\,dt\big].
+
+The FA system is solved by GMRES preconditioned with W: were C its own
+block diagonal (``C = W⁻¹``) the operator would be ``W⁻¹`` exactly, so the
+iterations count only the FA–FA coupling through the substrate. Each GMRES
+iteration costs one matrix-free C and one pair of triangular solves with A;
+the dense block is never formed.
+
+As in the dense path each coupled step is followed by a relaxation of the
+interior with the FAs held (the network's Newton with its local refinement)
+to :data:`~cellase.coupling.INTERIOR_ETA` × the FA residual: the slow buckling
+of the soft membrane costs the network's cheap factorisations only. The
+exact Hessian is used where ``A`` is positive definite (quadratic
+convergence), the modified one where it is not.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from ase import Atoms
+from ase.constraints import FixAtoms
+from numpy.typing import NDArray
+from scipy.sparse.linalg import LinearOperator, gmres
+
+from .calculators import NetworkCalculator
+from .linalg import NotPositiveDefiniteError, factorize
+from .optimize import CHOLMOD_MODE, Newton
+from .ordering import dof_permutation, nested_dissection
+from .substrate.mesh import MeshSubstrate
+
+__all__ = ["KRYLOV_MIN_FA", "krylov_coupled"]
+
+#: ``couple(method="auto")`` uses the matrix-free path from this many FAs on (the dense
+#: FA block of 3,000 FAs is 290 MB; its Cholesky factor costs ~5 s).
+KRYLOV_MIN_FA = 3000
+#: The exact Hessian is tried once the FA residual is below this [nN] (the modified one
+#: before: far from the solution the exact one of a monolayer is indefinite somewhere, and
+#: finding that out costs a whole factorisation).
+EXACT_BELOW = 1e-2
+#: Largest node displacement of one coupled step [µm].
+MAX_STEP = 2.0
+#: Bounds of GMRES's relative residual (forcing term), ``η = clip(‖F‖/‖F₀‖, …)``.
+GMRES_RTOL = (1e-10, 1e-3)
+#: GMRES restart length (Krylov vectors of 2 n_FA kept: 200 × 100,000 × 8 B = 160 MB at
+#: 50,000 FAs).
+GMRES_RESTART = 200
+#: Relative diagonal shift of ``A`` for floppy nodes (as :class:`~cellase.optimize.Newton`).
+SHIFT = 1e-10
+
+
+def _node_graph(a: sp.spmatrix) -> sp.csr_matrix:
+    """The node graph (n × n) of a (2n × 2n) DOF matrix (DOF 2 node + c)."""
+    c = a.tocoo()
+    n = a.shape[0] // 2
+    return sp.csr_matrix((np.ones(c.nnz), (c.row // 2, c.col // 2)), shape=(n, n))
+
+
+def _fa_dofs(fa: NDArray) -> NDArray:
+    return (2 * fa[:, None] + np.arange(2)).ravel()
+
+
+def _residuals(net, work, fa, ref, t, ct):
+    """(r over all in-plane DOFs, g over the FA DOFs, the Lagrangian L) at loads t, ``C t = ct``.
+
+    ``L = E_net(x) + t·u − ½ t·C t``: the total energy Π = E_net + ½ u·C⁻¹u
+    where ``g = 0`` (and below it by ½ gᵀC⁻¹g otherwise), the line search's
+    merit, at no compliance application (C t is carried along the step).
+    """
+    net.calculate(work, ["energy", "forces"], ["positions"])
+    r = net.results["forces"][:, :2].ravel().copy()
+    dof = _fa_dofs(fa)
+    r[dof] -= t.ravel()
+    u = (work.positions[fa, :2] - ref).ravel()
+    tt = t.ravel()
+    lag = float(net.results["energy"]) + float(tt @ u) - 0.5 * float(tt @ ct)
+    return r, u - ct, lag
+
+
+def _estimate(r: NDArray, g: NDArray, dof: NDArray, wmul) -> float:
+    """``‖(r_FA, W g)‖`` [nN]: the FA residual without a compliance solve.
+
+    ``W g`` stands in for ``C⁻¹ g`` (W: the FAs' self stiffness); the exact
+    R_cell (:func:`_r_cell`) is evaluated once this falls below the tolerance.
+    """
+    return float(np.hypot(np.linalg.norm(r[dof]), np.linalg.norm(wmul(g))))
+
+
+def _r_cell(sub: MeshSubstrate, r: NDArray, t: NDArray, u: NDArray, dof: NDArray) -> float:
+    """``‖f_C − C⁻¹ u‖ = ‖r_FA + t − C⁻¹ u‖`` [nN], the FA balance of SPEC §6.
+
+    ``C⁻¹ u`` by CG from the current loads t (their small correction only);
+    the solve is kept by the substrate for the result's forces and energy.
+    """
+    f_s = -sub.loads_at(u, guess=t).ravel()
+    return float(np.linalg.norm(r[dof] + t.ravel() + f_s))
+
+
+def _step(factor, sub: MeshSubstrate, dof: NDArray, r: NDArray, g: NDArray, eta: float):
+    """One Newton step (dx, dt, C dt, GMRES iterations, GMRES info) by the FA Schur system."""
+    n2, nf2 = len(r), len(dof)
+    cmul, wmul = sub.operator.matvec, sub.apply_self_stiffness
+
+    def z_apply(v):  # P A⁻¹ Pᵀ v
+        full = np.zeros(n2)
+        full[dof] = v
+        return factor.solve(full)[dof]
+
+    def m_apply(v):
+        cv = cmul(v)
+        return cv + z_apply(v - wmul(cv))
+
+    rhs_x = r.copy()
+    rhs_x[dof] -= wmul(g)
+    y = factor.solve(rhs_x)
+    rhs = g + y[dof]
+    count = [0]
+    dt, info = gmres(
+        LinearOperator((nf2, nf2), matvec=m_apply, dtype=float),
+        rhs,
+        x0=wmul(rhs),
+        rtol=eta,
+        atol=0.0,
+        restart=GMRES_RESTART,
+        maxiter=20,
+        M=LinearOperator((nf2, nf2), matvec=wmul, dtype=float),
+        callback=lambda _: count.__setitem__(0, count[0] + 1),
+        callback_type="pr_norm",
+    )
+    corr = np.zeros(n2)
+    cdt = cmul(dt)
+    corr[dof] = wmul(cdt) - dt
+    return y + factor.solve(corr), dt, cdt, count[0], info
+
+
+def _line_search(net, work, fa, ref, state, step, alpha, wmul):
+    """Move along (dx, dt) by a backtracking line search on the Lagrangian; the new state.
+
+    Armijo on φ(α) = L(x + α dx, t + α dt), φ'(0) = −r·dx + g·dt (C t is
+    linear in α, so every trial costs one network evaluation). Where the
+    energy differences are below round-off, or φ'(0) ≥ 0 (a modified
+    Hessian far from the minimum), the FA and network residual ``‖(r, W g)‖``
+    must fall instead. Returns (α, t, C t, r, g, L).
+    """
+    t0, ct0, r0, g0, lag0 = state
+    dx, dt, cdt = step
+    slope = -float(r0 @ dx) + float(g0 @ dt)
+    merit0 = float(np.hypot(np.linalg.norm(r0), np.linalg.norm(wmul(g0))))
+    e_tol = 64 * np.finfo(float).eps * max(abs(lag0), 1e-300)
+    pos0 = work.positions.copy()
+    for _ in range(12):
+        pos = pos0.copy()
+        pos[:, :2] += alpha * dx.reshape(-1, 2)
+        work.set_positions(pos, apply_constraint=False)
+        t = t0 + alpha * dt.reshape(-1, 2)
+        ct = ct0 + alpha * cdt
+        r, g, lag = _residuals(net, work, fa, ref, t, ct)
+        merit = float(np.hypot(np.linalg.norm(r), np.linalg.norm(wmul(g))))
+        if slope < 0 and abs(lag - lag0) > e_tol:
+            decrease = lag - lag0 - 1e-4 * alpha * slope
+            if decrease <= 0:
+                break
+            # minimum of the quadratic through φ(0), φ'(0), φ(α), kept in [0.1 α, 0.5 α]
+            quad = -slope * alpha * alpha / (2.0 * (lag - lag0 - slope * alpha))
+            alpha = float(np.clip(quad, 0.1 * alpha, 0.5 * alpha))
+        elif merit < merit0:
+            break
+        else:
+            alpha *= 0.5
+    return alpha, t, ct, r, g, lag
+
+
+def krylov_coupled(
+    work: Atoms,
+    sub: MeshSubstrate,
+    fa: NDArray,
+    loads: NDArray,
+    tol: float,
+    max_iter: int,
+    *,
+    solver: str = "auto",
+    interior_eta: float = 0.1,
+    logfile=None,
+    history: list | None = None,
+) -> tuple[int, list, dict]:
+    """The coupled equilibrium by Newton–Krylov on (x, t); ``work`` is moved in place.
+
+    Parameters
+    ----------
+    work : ase.Atoms
+        The network (the uncoupled start: relaxed with the FAs at λX), no
+        constraints needed; its positions are updated.
+    sub : MeshSubstrate
+        The substrate bound to the FAs.
+    fa : ndarray of int
+        FA node indices (row order of ``sub``).
+    loads : ndarray, shape (n_FA, 2)
+        Starting FA loads t [nN] (the start's FA forces).
+    tol : float
+        Target R_cell and network residual [nN].
+    max_iter : int
+        Cap on coupled Newton steps.
+    solver : str
+        Sparse backend for A (:mod:`cellase.linalg`).
+    interior_eta : float
+        Interior relaxations stop at this fraction of the FA residual.
+    logfile : file-like, optional
+        One line per step.
+    history : list, optional
+        Appended per step (the start first): the FA residual ``‖(r_FA, W g)‖``
+        (:func:`_estimate`, no compliance solve), and the exact R_cell at
+        the step that converged.
+
+    Returns
+    -------
+    (steps, history, extra)
+        ``extra``: ``gmres_iterations`` (per step), ``interior_newton_steps``,
+        ``factorizations``, ``modified_steps``, ``compliance_solves`` (CG
+        iterations of the R_cell evaluations), ``step_time`` (seconds per
+        step), ``factorize_s``, ``gmres_s``, ``interior_s`` (seconds in each).
+    """
+    history = [] if history is None else history
+    net = NetworkCalculator(activated=True)
+    work.set_constraint()
+    work.calc = None
+    inner = work.copy()
+    inner.set_constraint(FixAtoms(indices=fa))
+    inner.calc = NetworkCalculator(activated=True)
+    interior = Newton(inner, logfile=None, norm="l2", solver=solver)
+    dof = _fa_dofs(fa)
+    n2 = 2 * len(work)
+    ref = sub.reference_positions
+    t = np.array(loads, dtype=float).reshape(-1, 2)
+    w_blocks = sub.self_stiffness
+    rows = (dof.reshape(-1, 2)[:, :, None]).repeat(2, axis=2)
+    cols = (dof.reshape(-1, 2)[:, None, :]).repeat(2, axis=1)
+    ptwp = sp.csr_matrix((w_blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(n2, n2))
+    wmul = sub.apply_self_stiffness
+    perm = None  # the nested-dissection order of A, from the first Hessian's pattern
+    extra = {
+        "gmres_iterations": [],
+        "interior_newton_steps": 0,
+        "factorizations": 0,
+        "modified_steps": 0,
+        "step_time": [],
+        "factorize_s": 0.0,
+        "gmres_s": 0.0,
+        "interior_s": 0.0,
+    }
+    ct = sub.operator.matvec(t.ravel())
+    r, g, lag = _residuals(net, work, fa, ref, t, ct)
+    history.append(_estimate(r, g, dof, wmul))
+    f0 = None
+    steps = 0
+    skip_exact = False
+    other = np.ones(n2, bool)
+    other[dof] = False
+    while True:
+        res_net = float(np.linalg.norm(r[other]))
+        if history[-1] < tol and res_net < tol:
+            u = work.positions[fa, :2] - ref
+            history[-1] = _r_cell(sub, r, t, u, dof)  # the exact FA balance decides
+            if history[-1] < tol:
+                break
+        if steps >= max_iter:
+            break
+        ts = time.perf_counter()
+        fnorm = float(np.hypot(np.linalg.norm(r), np.linalg.norm(wmul(g))))
+        f0 = fnorm if f0 is None else f0
+        eta = float(np.clip(fnorm / f0, *GMRES_RTOL))
+        factor = None
+        # the modified Hessian (PSD) far from the solution; near it the exact one first
+        # (quadratic convergence), the modified one where A is not PD; after an indefinite
+        # exact one the next step goes straight to the modified one
+        near = history[-1] < EXACT_BELOW
+        for modified in (False, True) if near and not skip_exact else (True,):
+            h = net.get_hessian(work, modified=modified).tocsr() + ptwp
+            scale = float(np.mean(np.abs(h.diagonal())))
+            a = (h + SHIFT * scale * sp.identity(n2, format="csr")).tocsc()
+            if perm is None:
+                perm = dof_permutation(nested_dissection(work.positions, _node_graph(a)))
+            extra["factorizations"] += 1
+            try:
+                factor = factorize(
+                    a, solver, check_pd=not modified, cholmod_mode=CHOLMOD_MODE, perm=perm
+                )
+                break
+            except NotPositiveDefiniteError:
+                pass
+        extra["modified_steps"] += int(modified)
+        skip_exact = near and not skip_exact and modified
+        tf = time.perf_counter()
+        extra["factorize_s"] += tf - ts
+        dx, dt, cdt, its, info = _step(factor, sub, dof, r, g, eta)
+        extra["gmres_s"] += time.perf_counter() - tf
+        extra["gmres_iterations"].append(its)
+        largest = float(np.max(np.hypot(dx[0::2], dx[1::2])))
+        alpha = min(1.0, MAX_STEP / largest) if largest > 0 else 1.0
+        trial = _line_search(net, work, fa, ref, (t, ct, r, g, lag), (dx, dt, cdt), alpha, wmul)
+        alpha, t, ct, r, g, lag = trial
+        # the interior (FAs held) relaxed on its own to a fraction of the FA residual
+        ti = time.perf_counter()
+        r_fa = float(np.linalg.norm(r[dof]))
+        if float(np.linalg.norm(r[other])) > interior_eta * r_fa:
+            inner.set_positions(work.positions, apply_constraint=False)
+            before = interior.nsteps
+            interior.run(fmax=max(interior_eta * r_fa, 0.1 * tol), steps=1000)
+            extra["interior_newton_steps"] += interior.nsteps - before
+            work.set_positions(inner.positions, apply_constraint=False)
+            r, g, lag = _residuals(net, work, fa, ref, t, ct)
+        extra["interior_s"] += time.perf_counter() - ti
+        steps += 1
+        history.append(_estimate(r, g, dof, wmul))
+        extra["step_time"].append(time.perf_counter() - ts)
+        if logfile is not None:
+            print(
+                f"krylov step {steps}: FA residual {history[-1]:.3e} nN, network "
+                f"{float(np.linalg.norm(r[other])):.3e} nN, alpha {alpha:.3g}, GMRES {its} "
+                f"(info {info}, eta {eta:.1e}), {extra['step_time'][-1]:.1f} s "
+                f"(factorise {tf - ts:.1f}, GMRES {ti - tf:.1f}, interior "
+                f"{time.perf_counter() - ti:.1f})",
+                file=logfile,
+                flush=True,
+            )
+    extra["loads"] = t
+    extra["compliance_solves"] = sub.n_solve_iterations
+    return steps, history, extra

@@ -1,0 +1,186 @@
+"""The matrix-free FA compliance (cellase.substrate.mesh) and the Newton–Krylov coupling.
+
+Checked against the dense path (``model.bind(...).compliance()``, the same
+patch rules), by the Ewald split's identity, symmetry, convergence in the mesh
+spacing, and the coupled equilibrium against the dense monolithic solve.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import cellase
+from cellase import coupling
+from cellase.build import monolayer
+from cellase.errors import ParameterError
+from cellase.substrate import FEBlock, HalfSpace, Layer, MeshCompliance, MeshSubstrate
+from cellase.substrate.base import orientation_angles
+from cellase.substrate.cerruti import cerruti_kernel
+from cellase.substrate.mesh import SHORT_RANGE_Z, long_range_kernel, short_range_kernel
+
+MU, NU = HalfSpace().mu, HalfSpace().nu
+
+
+@pytest.fixture(scope="module")
+def two_cells():
+    return monolayer(n_cells=2, area=2 * 4926.0, seed=5)
+
+
+@pytest.fixture(scope="module")
+def fa_set(two_cells):
+    fa = np.flatnonzero(two_cells.arrays["fa"])
+    pos = two_cells.arrays["reference"][fa, :2]
+    return pos, orientation_angles(None, pos)
+
+
+def _rel(a, b):
+    return float(np.abs(a - b).max() / np.abs(b).max())
+
+
+def test_split_adds_up_to_the_cerruti_kernel():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(500, 2)) * 6.0
+    g = long_range_kernel(x, MU, NU, 4.0) + short_range_kernel(x, MU, NU, 4.0)
+    np.testing.assert_allclose(g, cerruti_kernel(x, MU, NU), rtol=1e-13, atol=0)
+
+
+def test_long_range_part_is_smooth_and_finite_at_the_origin():
+    xi = 3.0
+    tiny = np.array([[1e-7, 0.0], [0.0, 0.0], [0.05, 0.02], [0.2, 0.0]])
+    g = long_range_kernel(tiny, MU, NU, xi)
+    # r → 0: (1 − ν) erf(z)/r → (1 − ν) 2/(√π ξ), the x xᵀ part vanishes
+    limit = (1 - NU) * 2.0 / (np.sqrt(np.pi) * xi) / (2 * np.pi * MU)
+    np.testing.assert_allclose(g[1], limit * np.eye(2), rtol=1e-14)
+    np.testing.assert_allclose(g[0], g[1], rtol=1e-12)
+    # the series branch and the direct formula meet (no jump at z = 0.1 and 1e-3)
+    r = np.array([0.1 * xi * (1 - 1e-9), 0.1 * xi * (1 + 1e-9), 1e-3 * xi * (1 - 1e-9)])
+    pts = np.stack([r, np.zeros(3)], 1)
+    v = long_range_kernel(pts, MU, NU, xi)
+    assert abs(v[0, 0, 0] - v[1, 0, 0]) < 1e-10 * abs(v[0, 0, 0])
+
+
+def test_short_range_part_is_below_1e_9_beyond_its_cut_off():
+    for xi in (2.0, 6.0):
+        x = np.array([[SHORT_RANGE_Z * xi, 0.0], [0.0, SHORT_RANGE_Z * xi * 1.1]])
+        ratio = np.abs(short_range_kernel(x, MU, NU, xi)).max() / np.abs(
+            cerruti_kernel(x, MU, NU)
+        ).max()
+        assert ratio < 1e-9
+
+
+@pytest.mark.parametrize("model", [Layer(), HalfSpace(), Layer(thickness=15.0)])
+def test_matches_the_dense_compliance_on_a_monolayer(model, fa_set):
+    pos, ang = fa_set
+    dense = model.bind(pos, ang).compliance()
+    op = MeshCompliance(model, pos, ang)
+    rng = np.random.default_rng(1)
+    f = rng.normal(size=2 * len(pos))
+    assert _rel(op.matvec(f), dense @ f) < 5e-8
+    # the exact self blocks are the dense diagonal
+    d = op.diagonal_blocks()
+    i = np.arange(len(pos))
+    np.testing.assert_allclose(d[:, 0, 0], dense[2 * i, 2 * i], rtol=1e-12)
+    np.testing.assert_allclose(d[:, 0, 1], dense[2 * i, 2 * i + 1], rtol=1e-9, atol=1e-15)
+
+
+def test_error_falls_with_the_mesh_spacing(fa_set):
+    pos, ang = fa_set
+    model = Layer()
+    dense = model.bind(pos, ang).compliance()
+    f = np.random.default_rng(2).normal(size=2 * len(pos))
+    errs = [
+        _rel(MeshCompliance(model, pos, ang, spacing=6.0 / r).matvec(f), dense @ f)
+        for r in (3, 4, 6)
+    ]
+    assert errs[0] > 5 * errs[1] > 25 * errs[2]
+
+
+def test_operator_is_symmetric_and_shapes(fa_set):
+    pos, ang = fa_set
+    op = MeshCompliance(Layer(), pos, ang)
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(size=(2, 2 * len(pos)))
+    assert abs(x @ op.matvec(y) - y @ op.matvec(x)) < 1e-12 * abs(x @ op.matvec(y))
+    assert op.matvec(x.reshape(-1, 2)).shape == (len(pos), 2)
+    assert op.aslinearoperator().shape == op.shape == (2 * len(pos), 2 * len(pos))
+
+
+def test_mesh_substrate_forces_and_energy_match_the_dense_ones(fa_set):
+    pos, ang = fa_set
+    dense = Layer().bind(pos, ang, area_strain=0.1)
+    sub = MeshSubstrate(Layer(), pos, ang, area_strain=0.1)
+    u = np.random.default_rng(4).normal(scale=0.05, size=(len(pos), 2))
+    assert _rel(sub.forces(u), dense.forces(u)) < 1e-6
+    assert abs(sub.energy(u) - dense.energy(u)) < 1e-6 * dense.energy(u)
+    t = dense.fa_loads(u=u)
+    assert _rel(sub.fa_displacements(t), u) < 1e-7
+    np.testing.assert_allclose(sub.reference_positions, dense.reference_positions)
+    with pytest.raises(ParameterError, match="never forms the dense"):
+        sub.stiffness()
+    with pytest.raises(ParameterError, match="never forms the dense"):
+        sub.compliance()
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"order": 7}, "order = 7"),
+        ({"xi": -1.0}, "xi = -1.0"),
+        ({"spacing": 0.0}, "spacing = 0.0"),
+    ],
+)
+def test_bad_parameters(kwargs, match, fa_set):
+    pos, ang = fa_set
+    with pytest.raises(ParameterError, match=match):
+        MeshCompliance(Layer(), pos, ang, **kwargs)
+
+
+def test_bad_shapes(fa_set):
+    pos, ang = fa_set
+    with pytest.raises(ParameterError, match="expected"):
+        MeshCompliance(Layer(), pos, ang[:-1])
+    op = MeshCompliance(Layer(), pos[:3], ang[:3])
+    with pytest.raises(ParameterError, match=r"loads has shape \(5,\)"):
+        op.matvec(np.ones(5))
+
+
+# -- the coupled equilibrium -------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def krylov_vs_dense(two_cells):
+    start = cellase.relax(two_cells, 0.1, fmax=1e-7, warn=False)
+    kr = cellase.couple(two_cells, Layer(), 0.1, method="krylov", start=start)
+    mono = cellase.couple(two_cells, Layer(), 0.1, method="monolithic", start=start)
+    return kr, mono
+
+
+def test_krylov_coupling_converges_to_the_dense_equilibrium(krylov_vs_dense):
+    kr, mono = krylov_vs_dense
+    assert kr.converged and kr.method == "krylov"
+    assert kr.R_cell < 1e-6 and kr.residual_network < 1e-6
+    assert isinstance(kr.substrate, MeshSubstrate)
+    np.testing.assert_allclose(kr.fa_forces_cell, mono.fa_forces_cell, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(kr.fa_displacements, mono.fa_displacements, atol=1e-7, rtol=0)
+    assert kr.extra["gmres_iterations"] and max(kr.extra["gmres_iterations"]) < 200
+
+
+def test_krylov_equilibrium_is_one_of_the_dense_substrate(krylov_vs_dense):
+    kr, _ = krylov_vs_dense
+    dense = Layer().bind(kr.substrate.positions, kr.substrate.angles, area_strain=0.1)
+    r = dense.forces(kr.fa_displacements) + kr.fa_forces_cell
+    assert np.linalg.norm(r) < 1e-6
+    # the network's forces are internal: the FA forces balance
+    assert np.linalg.norm(kr.fa_forces_cell.sum(axis=0)) < 1e-6
+
+
+def test_auto_picks_krylov_from_the_threshold(two_cells, monkeypatch):
+    monkeypatch.setattr(coupling, "KRYLOV_MIN_FA", 10)
+    res = cellase.couple(two_cells, HalfSpace(), 0.0, max_iter=0)
+    assert res.method == "krylov" and res.iterations == 0
+
+
+def test_krylov_refuses_the_fe_block(two_cells):
+    with pytest.raises(ParameterError, match="method='krylov' needs a HalfSpace"):
+        cellase.couple(two_cells, FEBlock(), 0.0, method="krylov")
