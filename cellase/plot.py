@@ -664,3 +664,184 @@ def plot_sensitivity(rows, control: str = "control") -> Figure:
     ax_abs.legend(fontsize="small", frameon=False)
     fig.tight_layout()
     return fig
+
+
+# -- monolayer stresses (cellase.stress, cellase.tfm.msm) -------------------------------
+
+__all__ += ["plot_cell_stress_map", "plot_junction_tension_map", "plot_stress_histograms"]
+
+
+def _half_range(values: NDArray, vmax: float | None) -> float:
+    vmax = (float(np.abs(values).max()) if values.size else 1.0) if vmax is None else vmax
+    return vmax if vmax > 0 else 1.0
+
+
+def _finish_map(ax: Axes, mappable, label: str, colorbar: bool) -> Axes:
+    ax.autoscale_view()
+    ax.set_aspect("equal")
+    ax.set(xlabel="x [µm]", ylabel="y [µm]")
+    if colorbar:
+        ax.figure.colorbar(mappable, ax=ax, label=label, shrink=0.8)
+    return ax
+
+
+def plot_cell_stress_map(
+    cells,
+    ax: Axes | None = None,
+    stress: ArrayLike | None = None,
+    vmax: float | None = None,
+    glyphs: bool = True,
+    colorbar: bool = True,
+) -> Axes:
+    """Cells coloured by their mean stress ``tr σ / 2`` [nN/µm] with principal-axis glyphs.
+
+    Parameters
+    ----------
+    cells : cellase.stress.CellStresses
+        Outlines (``polygons``), ``centroid`` and ``stress`` [µm, nN/µm].
+    stress : array_like, shape (n, 2, 2), optional
+        Other stresses on the same cells [nN/µm] (e.g. inferred by
+        :func:`cellase.tfm.msm.infer_stress`); default ``cells.stress``.
+    vmax : float, optional
+        Half-range of the diverging colour scale [nN/µm] (default max |mean|).
+    glyphs : bool
+        A bar along each principal axis through the centroid, length ∝ |σ_i|
+        (solid: tension, dashed: compression).
+
+    Examples
+    --------
+    >>> import matplotlib
+    >>> matplotlib.use("Agg")
+    >>> from types import SimpleNamespace
+    >>> sq = np.array([[0.0, 0], [1, 0], [1, 1], [0, 1]])
+    >>> cells = SimpleNamespace(polygons=[sq], centroid=np.array([[0.5, 0.5]]),
+    ...                         stress=np.array([[[2.0, 0.0], [0.0, 1.0]]]))
+    >>> [c.get_gid() for c in plot_cell_stress_map(cells).collections]
+    ['cellase:cells', 'cellase:principal']
+    """
+    from matplotlib.collections import PolyCollection
+
+    from .build.geometry import polygon_area
+    from .stress import principal_stresses
+
+    ax = _new_ax(ax)
+    s = np.asarray(cells.stress if stress is None else stress, dtype=float)
+    polys = [np.asarray(p, dtype=float) for p in cells.polygons]
+    if s.shape != (len(polys), 2, 2):
+        raise ParameterError(f"stress has shape {s.shape}; expected ({len(polys)}, 2, 2)")
+    mean = 0.5 * (s[:, 0, 0] + s[:, 1, 1])
+    vmax = _half_range(mean, vmax)
+    pc = PolyCollection(polys, cmap="RdBu_r", edgecolors="#333333", linewidths=0.5)
+    pc.set_array(mean)
+    pc.set_clim(-vmax, vmax)
+    pc.set_gid("cellase:cells")
+    ax.add_collection(pc)
+    if glyphs and len(polys):
+        values, angle = principal_stresses(s)
+        size = np.sqrt(np.abs([polygon_area(p) for p in polys]))
+        scale = 0.4 * size / max(float(np.abs(values).max()), 1e-300)
+        c = np.asarray(cells.centroid, dtype=float)
+        segs, styles = [], []
+        for k in range(2):
+            th = angle + k * np.pi / 2
+            half = (scale * np.abs(values[:, k]))[:, None] * np.stack([np.cos(th), np.sin(th)], 1)
+            segs.extend(np.stack([c - half, c + half], axis=1))
+            styles.extend("solid" if v >= 0 else "dashed" for v in values[:, k])
+        lc = LineCollection(segs, colors="#000000", linewidths=1.2, linestyles=styles)
+        lc.set_gid("cellase:principal")
+        ax.add_collection(lc)
+    return _finish_map(ax, pc, "mean stress tr σ / 2 [nN/µm]", colorbar)
+
+
+def plot_junction_tension_map(
+    atoms: Atoms,
+    junctions,
+    ax: Axes | None = None,
+    outlines: list[ArrayLike] | None = None,
+    vmax: float | None = None,
+    linewidth: float = 2.0,
+    colorbar: bool = True,
+) -> Axes:
+    """The junction bonds of a monolayer coloured by tension [nN], over the cell outlines.
+
+    Parameters
+    ----------
+    atoms, junctions : ase.Atoms, cellase.stress.JunctionTensions
+        The relaxed monolayer (positions [µm]); junction ends ``i``, ``j``, ``tension`` [nN].
+    outlines : list of (k, 2) arrays, optional
+        Cell outlines drawn underneath [µm] (e.g. ``CellStresses.polygons``).
+    vmax : float, optional
+        Half-range of the diverging colour scale [nN] (default max |T|).
+
+    Examples
+    --------
+    >>> import matplotlib
+    >>> matplotlib.use("Agg")
+    >>> from types import SimpleNamespace
+    >>> a = Atoms(positions=[[0, 0, 0], [1, 0, 0]])
+    >>> jt = SimpleNamespace(i=np.array([0]), j=np.array([1]), tension=np.array([0.5]))
+    >>> [c.get_gid() for c in plot_junction_tension_map(a, jt).collections]
+    ['cellase:junctions']
+    """
+    ax = _new_ax(ax)
+    t = np.asarray(junctions.tension, dtype=float)
+    vmax = _half_range(t, vmax)
+    if outlines is not None:
+        rings = [np.vstack([q, q[:1]]) for q in (np.asarray(p, dtype=float) for p in outlines)]
+        ol = LineCollection(rings, colors="#888888", linewidths=0.6)
+        ol.set_gid("cellase:outlines")
+        ax.add_collection(ol)
+    xy = atoms.get_positions()[:, :2]
+    segs = _segments(xy, np.asarray(junctions.i), np.asarray(junctions.j))
+    lc = LineCollection(segs, cmap="RdBu_r", linewidths=linewidth)
+    lc.set_array(t)
+    lc.set_clim(-vmax, vmax)
+    lc.set_gid("cellase:junctions")
+    ax.add_collection(lc)
+    return _finish_map(ax, lc, "junction tension [nN]", colorbar)
+
+
+def plot_stress_histograms(cases: Mapping[str, object], bins: int = 30) -> Figure:
+    """Histograms of the cells' mean stress [nN/µm] and of the junction tensions [nN].
+
+    Parameters
+    ----------
+    cases : mapping
+        ``label -> cellase.stress.NetworkStresses`` (one step outline per
+        load case), or ``label -> (mean_stress, junction_tension)`` arrays.
+        Returns a Figure with the two panels.
+
+    Examples
+    --------
+    >>> import matplotlib
+    >>> matplotlib.use("Agg")
+    >>> fig = plot_stress_histograms({"0 %": ([1.0, 1.5, 2.0], [0.2, -0.1, 0.8])})
+    >>> [a.get_xlabel() for a in fig.axes]
+    ['mean cell stress tr σ / 2 [nN/µm]', 'junction tension [nN]']
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.6))
+    data = {}
+    for label, v in cases.items():
+        pair = (v.cells.mean_stress, v.junctions.tension) if hasattr(v, "cells") else v
+        data[label] = tuple(np.asarray(a, dtype=float).ravel() for a in pair)
+    for ax, k, xlabel, unit, ylabel in (
+        (axes[0], 0, "mean cell stress tr σ / 2 [nN/µm]", "nN/µm", "cells"),
+        (axes[1], 1, "junction tension [nN]", "nN", "junctions"),
+    ):
+        vals = np.concatenate([d[k] for d in data.values()] + [np.empty(0)])
+        lo, hi = (float(vals.min()), float(vals.max())) if vals.size else (0.0, 1.0)
+        lo, hi = (lo - 0.5, hi + 0.5) if hi <= lo else (lo, hi)
+        edges = np.linspace(lo, hi, bins + 1)
+        for c, (label, d) in enumerate(data.items()):
+            mean = float(d[k].mean()) if d[k].size else float("nan")
+            ax.stairs(
+                np.histogram(d[k], bins=edges)[0],
+                edges,
+                color=SERIES_COLOURS[c % len(SERIES_COLOURS)],
+                linewidth=1.4,
+                label=f"{label}: mean {mean:.3g} {unit} (n = {d[k].size})",
+            )
+        ax.set(xlabel=xlabel, ylabel=ylabel)
+        ax.legend(fontsize="small", frameon=False)
+    fig.tight_layout()
+    return fig
