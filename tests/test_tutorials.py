@@ -139,3 +139,26 @@ def test_05_measure_experiment(tmp_path):
     assert out["by_hand"]["0"]["delta_eps_A"] == pytest.approx(out["measured"][0.0][0], abs=1e-12)
     assert out["figure"].stat().st_size > 10_000
     assert "cell_00/reference.tif" in out["files"] and "cell_01/outline.roi" in out["files"]
+
+
+def test_06_monolayer_on_substrate(tmp_path):
+    out = load("06_monolayer_on_substrate").main(seed=0, out_dir=tmp_path, n_cells=3)
+    c = out["counts"]
+    assert (c["n_nodes"], c["n_fa"]) == (5743, 700)
+    r = out["results"]
+    for case in r.values():
+        assert case["converged"] and case["R_cell"] < 1e-6
+        assert case["net_fa_force"] < 1e-6  # the network's forces are internal
+        assert np.all(case["mean_cell_stress"] > 0)  # contractile cells are in tension
+    # regression numbers of the seed-0 three-cell monolayer on the 100 µm Layer
+    assert r["0 %"]["mean_fa_force"] == pytest.approx(1.549, abs=1e-3)
+    assert r["10 %"]["mean_fa_force"] == pytest.approx(2.137, abs=1e-3)
+    assert r["uniaxial 20 %"]["mean_fa_force"] == pytest.approx(2.482, abs=1e-3)
+    # stretching adds tension; the uniaxial stretch along x makes the cells' σ_xx > σ_yy
+    assert np.all(r["10 %"]["mean_cell_stress"] > r["0 %"]["mean_cell_stress"])
+    s = r["uniaxial 20 %"]["cell_stress"]
+    assert np.all(s[:, 0, 0] > s[:, 1, 1])
+    assert out["dense_diff"] < 1e-6  # the matrix-free path and the dense one agree
+    for p in out["figures"]:
+        assert p.is_file() and p.stat().st_size > 10_000
+    assert len(list(tmp_path.glob("06_stresses_*.h5"))) == 3

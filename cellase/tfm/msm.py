@@ -475,15 +475,21 @@ class MonolayerStress:
 
         A is the polygon's area covered by quadrature points (the polygon
         area to O(mesh_um / cell size)); a polygon with no quadrature point
-        inside raises GeometryError.
+        inside raises GeometryError. A ring that crosses itself (a buckled
+        membrane on a soft substrate) counts by its valid pieces
+        (``shapely.make_valid``).
         """
         x, w, s = self.quadrature()
         out = np.empty((len(polygons), 2, 2))
         for k, p in enumerate(polygons):
-            poly = _polygon(p, f"polygons[{k}]")
+            poly = as_points(p, f"polygons[{k}]")
+            shape = shapely.Polygon(poly)
+            if not shape.is_valid:  # a buckled membrane's ring may cross itself: its pieces
+                parts = shapely.get_parts(shapely.make_valid(shape))
+                shape = shapely.MultiPolygon([q for q in parts if q.geom_type == "Polygon"])
             lo, hi = poly.min(axis=0), poly.max(axis=0)
             box = np.flatnonzero(np.all((x >= lo) & (x <= hi), axis=1))
-            inside = box[shapely.contains_xy(shapely.Polygon(poly), x[box, 0], x[box, 1])]
+            inside = box[shapely.contains_xy(shape, x[box, 0], x[box, 1])]
             if not len(inside):
                 raise GeometryError(
                     f"polygons[{k}] holds no quadrature point of the sheet: it lies outside "
