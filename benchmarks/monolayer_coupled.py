@@ -8,17 +8,22 @@ the Newton–Krylov coupled equilibrium.
    largest FA-displacement error relative to the largest displacement, for
    random loads; set-up and one application against the dense assembly and
    one dense matrix–vector product.
-2. ``couple`` (part 2): ``cellase.couple(monolayer, Layer(), ε_A)`` with
+2. ``couple`` (parts 2, 3, 5): ``cellase.couple(monolayer, Layer(), load)`` with
    ``method="krylov"`` on monolayers of ``--cells`` (default 5, 20, 203) cells
-   at 0 % and 10 %, each in a child process of its own (peak resident memory
-   is that run's): the rigid start (relax to 0.1 tol), binding the substrate
-   (the operator's set-up), the coupled steps with their GMRES iterations and
-   R_cell history, wall time, peak RSS. Up to ``--dense-max`` cells (default
-   20) the dense monolithic path is run on the same start and the two
-   equilibria compared (FA forces, FA displacements), and the Krylov answer's
-   residual is evaluated with the dense substrate.
+   for each of ``--loads`` (default ``0,0.1,u0.2``: equibiaxial ε_A, or
+   ``uN`` for a uniaxial stretch N along x), each in a child process of its
+   own (peak resident memory is that run's): the rigid start (relax to 0.1
+   tol), binding the substrate (the operator's set-up), the coupled steps
+   with their GMRES iterations and R_cell history, wall time, peak RSS; the
+   junction tensions and cell stresses of the coupled state, and monolayer
+   stress microscopy against them. Up to :data:`DENSE_CHECK_FA` FAs the
+   Krylov answer's R_cell is evaluated with the dense substrate; up to
+   ``--dense-max`` cells (default 5: at 20 cells the dense monolithic
+   factorisation ran out of memory on 24 GB) the dense monolithic path is
+   run on the same start and the two equilibria compared (FA forces, FA
+   displacements, energy).
 
-Run ``python benchmarks/monolayer_coupled.py`` (about 30 min on 2 cores;
+Run ``python benchmarks/monolayer_coupled.py`` (about 45 min on 2 cores;
 ``--quick``: 1- and 5-cell monolayers only, ~3 min). Run it with the
 repository on ``PYTHONPATH`` (or cellase installed editable).
 """
@@ -42,6 +47,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from monolayer import AREA_PER_CELL, _child  # noqa: E402
 
 XI = 6.0
+#: The dense compliance (for the residual check) is formed up to this many FAs (20 cells:
+#: ~5,000 FAs, 0.8 GB); the dense monolithic solve only up to --dense-max cells (its
+#: factorisation with the dense FA block ran out of memory at 20 cells on 24 GB).
+DENSE_CHECK_FA = 6000
 
 
 def _build(n_cells: int, seed: int):
@@ -101,13 +110,62 @@ def validate(n_cells: int, seed: int) -> list[dict]:
     return rows
 
 
-def one(n_cells: int, seed: int, strain: float, dense_max: int, path: str = "") -> dict:
+def _load(spec: str):
+    """A load case from its command-line form: "0.1" (equibiaxial ε_A) or "u0.2" (uniaxial)."""
+    from cellase import Prestretch
+
+    if spec.startswith("u"):
+        return Prestretch(uniaxial=float(spec[1:]))
+    return Prestretch(float(spec))
+
+
+def _stresses(res) -> dict:
+    """Junction tensions, cell stresses and MSM against them, of a coupled state."""
+    from cellase.stress import network_stresses
+    from cellase.tfm.msm import compare_stresses, infer_stress, sheet_outline
+
+    t0 = time.perf_counter()
+    ns = network_stresses(res)
+    jt, cs = ns.junctions.tension, ns.cells
+    if not len(jt):  # a single cell has no junctions
+        jt = np.full(1, np.nan)
+    out = {
+        "junction_quantiles": np.percentile(jt, [5, 25, 50, 75, 95]).tolist(),
+        "junction_mean": float(jt.mean()),
+        "junction_compressed": float(np.mean(jt < 0)),
+        "cell_mean_stress": [float(cs.mean_stress.mean()), float(cs.mean_stress.std())],
+        "cell_xx_yy": [float(cs.stress[:, 0, 0].mean()), float(cs.stress[:, 1, 1].mean())],
+        "cell_shear": float(cs.max_shear.mean()),
+        "stress_mismatch": float(cs.mismatch.max()),
+        "stresses_s": time.perf_counter() - t0,
+        "msm": {},
+    }
+    pos = res.atoms.positions[res.fa_indices, :2]
+    for nu in (0.0, 0.45) if len(cs) > 1 else ():  # a comparison needs two cells
+        t0 = time.perf_counter()
+        ms = infer_stress(
+            positions=pos,
+            forces=res.fa_forces_cell,
+            patch=(2.0, 1.0),
+            domain=sheet_outline(res.atoms),
+            poisson=nu,
+            mesh_um=4.0,
+        )
+        c = compare_stresses(cs, ms.cell_means(cs.polygons))
+        out["msm"][str(nu)] = {
+            m: [c.correlation[m], c.slope[m], c.ratio[m]] for m in ("mean", "shear")
+        } | {"s": time.perf_counter() - t0}
+    return out
+
+
+def one(n_cells: int, seed: int, spec: str, dense_max: int, path: str = "") -> dict:
     """Part 2: one coupled case in this process."""
     import cellase
     from cellase import io
     from cellase.substrate import Layer
 
-    out: dict = {"cells": n_cells, "strain": strain}
+    strain = _load(spec)
+    out: dict = {"cells": n_cells, "strain": strain.label}
     t0 = time.perf_counter()
     if path and os.path.exists(path):
         layer = io.read(path)
@@ -143,10 +201,12 @@ def one(n_cells: int, seed: int, strain: float, dense_max: int, path: str = "") 
         net_force=float(np.linalg.norm(res.fa_forces_cell.sum(axis=0))),
     )
     out["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
-    if n_cells <= dense_max:
+    out["stresses"] = _stresses(res)
+    if out["n_fa"] <= DENSE_CHECK_FA:  # the Krylov answer's residual with the dense substrate
         dense = Layer().bind(res.substrate.positions, res.substrate.angles, strain)
         r = dense.forces(res.fa_displacements) + res.fa_forces_cell
         out["R_cell_dense_substrate"] = float(np.linalg.norm(r))
+    if n_cells <= dense_max:
         t0 = time.perf_counter()
         mono = cellase.couple(layer, dense, strain, method="monolithic", start=start)
         out.update(
@@ -170,7 +230,12 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cells", default=None, help="part 2: cell counts, comma-separated")
     ap.add_argument("--validate", default=None, help="part 1: cell counts, comma-separated")
-    ap.add_argument("--dense-max", type=int, default=20, help="compare with dense up to N cells")
+    ap.add_argument(
+        "--loads", default="0,0.1,u0.2", help="part 2: ε_A, or uN for uniaxial N (comma-separated)"
+    )
+    ap.add_argument(
+        "--dense-max", type=int, default=5, help="dense monolithic solve up to N cells"
+    )
     ap.add_argument("--max-rss", type=float, default=15.0, help="kill a child above (GB)")
     ap.add_argument("--save", default="", help="part 2: HDF5 path prefix to keep the networks")
     ap.add_argument("--out", default=None, help="raw numbers as JSON")
@@ -182,7 +247,7 @@ def main() -> None:
             res = validate(int(rest[0]), int(rest[1]))
         else:
             n, seed, eps, dmax, *path = rest
-            res = one(int(n), int(seed), float(eps), int(dmax), *path)
+            res = one(int(n), int(seed), eps, int(dmax), *path)
         print(json.dumps(res))
         return
     val_cells = args.validate or ("1,5" if args.quick else "1,5,20")
@@ -194,15 +259,15 @@ def main() -> None:
     cases = []
     for n in cells.split(","):
         path = f"{args.save}{n}.h5" if args.save else ""
-        for eps in (0.0, 0.1):
-            print(f"# couple {n} cells, ε_A = {eps}", file=sys.stderr)
+        for eps in args.loads.split(","):
+            print(f"# couple {n} cells, load {eps}", file=sys.stderr)
             extra = [path] if path else []
             cases.append(
                 _child(
                     "couple",
                     n,
                     str(args.seed),
-                    str(eps),
+                    eps,
                     str(args.dense_max),
                     *extra,
                     script=__file__,
@@ -232,39 +297,69 @@ def report(val: list[dict], cases: list[dict]) -> None:
         )
     print("\n## Coupled monolayer on the Layer (method='krylov', tol 1e-6 nN)\n")
     print(
-        "| cells | ε_A | nodes | FAs | rigid start [s] | operator set-up [s] | coupled steps "
+        "| cells | load | nodes | FAs | rigid start [s] | operator set-up [s] | coupled steps "
         "(GMRES its) | couple [s] | R_cell [nN] | network [nN] | Σ f_C [nN] | peak RSS [GB] |"
     )
     print("|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|")
     for c in cases:
         setup = sum(c["setup"].values())
         print(
-            f"| {c['cells']} | {c['strain']:g} | {c['nodes']} | {c['n_fa']} | "
+            f"| {c['cells']} | {c['strain']} | {c['nodes']} | {c['n_fa']} | "
             f"{c['rigid_s']:.1f} | {setup:.1f} | {c['steps']} ({', '.join(map(str, c['gmres']))})"
             f" | {c['couple_s']:.1f} | {c['R_cell']:.1e} | {c['residual_network']:.1e} | "
             f"{c['net_force']:.1e} | {c['peak_rss_gb']:.2f} |"
         )
-    dense = [c for c in cases if "dense_R_cell" in c]
+    dense = [c for c in cases if "R_cell_dense_substrate" in c]
     if dense:
         print("\n## Against the dense monolithic path (same start)\n")
         print(
-            "| cells | ε_A | Krylov R_cell with the dense substrate [nN] | dense couple [s] | "
+            "| cells | load | Krylov R_cell with the dense substrate [nN] | dense couple [s] | "
             "dense steps | max FA force diff [nN] | max FA displacement diff [µm] | "
             "energy (Krylov − dense) [nN·µm] |"
         )
         print("|---:|---:|---:|---:|---:|---:|---:|---:|")
         for c in dense:
+            if "dense_R_cell" not in c:
+                print(
+                    f"| {c['cells']} | {c['strain']} | {c['R_cell_dense_substrate']:.1e} | "
+                    "not run | | | | |"
+                )
+                continue
             print(
-                f"| {c['cells']} | {c['strain']:g} | {c['R_cell_dense_substrate']:.1e} | "
+                f"| {c['cells']} | {c['strain']} | {c['R_cell_dense_substrate']:.1e} | "
                 f"{c['dense_couple_s']:.1f} | {c['dense_steps']} | {c['fa_force_diff']:.1e} | "
                 f"{c['fa_disp_diff']:.1e} | {c['energy_diff']:.2e} |"
             )
-    print("\n## Convergence history (R_cell [nN] per coupled step; seconds since the call)\n")
+    print("\n## Junction tensions and cell stresses of the coupled monolayer\n")
+    print(
+        "| cells | load | junction tension [nN]: 5 / 25 / 50 / 75 / 95 % (mean) | compressed | "
+        "cell tr σ/2 [nN/µm] | cell σ_xx / σ_yy | max shear | MSM mean stress r / slope / "
+        "ratio (ν = 0; 0.45) | MSM shear r / slope / ratio (ν = 0; 0.45) |"
+    )
+    print("|---:|---|---|---:|---|---|---:|---|---|")
+    for c in cases:
+        st = c["stresses"]
+        q = " / ".join(f"{v:.2f}" for v in st["junction_quantiles"])
+        msm = {
+            m: "; ".join(" / ".join(f"{v:.2f}" for v in st["msm"][n][m]) for n in st["msm"]) or "–"
+            for m in ("mean", "shear")
+        }
+        print(
+            f"| {c['cells']} | {c['strain']} | {q} ({st['junction_mean']:.2f}) | "
+            f"{100 * st['junction_compressed']:.1f} % | {st['cell_mean_stress'][0]:.3f} ± "
+            f"{st['cell_mean_stress'][1]:.3f} | {st['cell_xx_yy'][0]:.3f} / "
+            f"{st['cell_xx_yy'][1]:.3f} | {st['cell_shear']:.3f} | {msm['mean']} | "
+            f"{msm['shear']} |"
+        )
+    print(
+        "\n## Convergence history (per coupled step the FA residual ‖(r_FA, W g)‖ [nN], "
+        "the last entry the exact R_cell; seconds since the call)\n"
+    )
     for c in cases:
         hist = ", ".join(
             f"{h:.1e} ({t:.0f} s)" for h, t in zip(c["history"], c["history_time"], strict=False)
         )
-        print(f"- {c['cells']} cells, ε_A = {c['strain']:g}: {hist}")
+        print(f"- {c['cells']} cells, {c['strain']}: {hist}")
 
 
 if __name__ == "__main__":

@@ -36,6 +36,13 @@ state (:mod:`cellase.substrate`).
     re-linearised at the new FA displacements until ``R_cell < tol`` — Newton's
     method on the FA balance, one outer iteration per nonlinear substrate
     solve.
+``method="krylov"``
+    The same equilibrium for monolayers, without the dense FA block: the
+    substrate's compliance applied matrix-free and Newton's steps solved by
+    GMRES on the FA loads (:mod:`cellase.coupling_krylov`); a HalfSpace or
+    Layer only. ``method="auto"`` (the default) takes it from
+    :data:`~cellase.coupling_krylov.KRYLOV_MIN_FA` FAs on, "monolithic"
+    below.
 ``method="lm"``
     The reference's staggered scheme: relax the cell with its FAs held at
     ``λX + u``, evaluate the substrate at u, and update each FA by a damped
