@@ -70,7 +70,7 @@ KRYLOV_MIN_FA = 3000
 #: before: far from the solution the exact one of a monolayer is indefinite somewhere, and
 #: finding that out costs a whole factorisation).
 EXACT_BELOW = 1e-2
-#: Largest node displacement of one coupled step [µm].
+#: Largest displacement of one node in one coupled step [µm] (each node capped on its own).
 MAX_STEP = 2.0
 #: Bounds of GMRES's relative residual (forcing term), ``η = clip(‖F‖/‖F₀‖, …)``.
 GMRES_RTOL = (1e-10, 1e-3)
@@ -249,7 +249,8 @@ def krylov_coupled(
         ``extra``: ``gmres_iterations`` (per step), ``interior_newton_steps``,
         ``factorizations``, ``modified_steps``, ``compliance_solves`` (CG
         iterations of the R_cell evaluations), ``step_time`` (seconds per
-        step), ``factorize_s``, ``gmres_s``, ``interior_s`` (seconds in each).
+        step), ``factorize_s``, ``gmres_s``, ``interior_s`` (seconds in each),
+        ``capped_nodes`` (node moves capped at :data:`MAX_STEP`, summed over steps).
     """
     history = [] if history is None else history
     net = NetworkCalculator(activated=True)
@@ -278,6 +279,7 @@ def krylov_coupled(
         "factorize_s": 0.0,
         "gmres_s": 0.0,
         "interior_s": 0.0,
+        "capped_nodes": 0,
     }
     ct = sub.operator.matvec(t.ravel())
     r, g, lag = _residuals(net, work, fa, ref, t, ct)
@@ -326,9 +328,14 @@ def krylov_coupled(
         dx, dt, cdt, its, info = _step(factor, sub, dof, r, g, eta)
         extra["gmres_s"] += time.perf_counter() - tf
         extra["gmres_iterations"].append(its)
-        largest = float(np.max(np.hypot(dx[0::2], dx[1::2])))
-        alpha = min(1.0, MAX_STEP / largest) if largest > 0 else 1.0
-        trial = _line_search(net, work, fa, ref, (t, ct, r, g, lag), (dx, dt, cdt), alpha, wmul)
+        # nodes held only by slack bonds (floppy) may be sent far by the shifted solve: each
+        # node's move is capped on its own (the interior relaxation then places them)
+        move = np.hypot(dx[0::2], dx[1::2])
+        dx = (
+            dx.reshape(-1, 2) * np.minimum(1.0, MAX_STEP / np.maximum(move, 1e-300))[:, None]
+        ).ravel()
+        extra["capped_nodes"] += int(np.count_nonzero(move > MAX_STEP))
+        trial = _line_search(net, work, fa, ref, (t, ct, r, g, lag), (dx, dt, cdt), 1.0, wmul)
         alpha, t, ct, r, g, lag = trial
         # the interior (FAs held) relaxed on its own to a fraction of the FA residual
         ti = time.perf_counter()
