@@ -144,8 +144,15 @@ def test_ctrl_c_is_clean(tmp_path):
     cmd += ["--marker-sets", "1", "--no-figures", "--workers", "2", "--no-progress"]
     cmd += ["--out", str(out)]
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(TESTS.parent)}
+    # the job must start with Ctrl-C live, as from a terminal: a runner started in the
+    # background of a non-interactive shell ignores SIGINT, and children inherit that
     proc = subprocess.Popen(
-        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 300
