@@ -116,6 +116,12 @@ def test_mesh_substrate_forces_and_energy_match_the_dense_ones(fa_set):
     t = dense.fa_loads(u=u)
     assert _rel(sub.fa_displacements(t), u) < 1e-7
     np.testing.assert_allclose(sub.reference_positions, dense.reference_positions)
+    pts = pos[:5] + [[0.3, -0.2]]
+    np.testing.assert_allclose(
+        sub.surface_displacement(pts, t, include_prestretch=True),
+        dense.surface_displacement(pts, t, include_prestretch=True),
+        rtol=1e-12,
+    )
     with pytest.raises(ParameterError, match="never forms the dense"):
         sub.stiffness()
     with pytest.raises(ParameterError, match="never forms the dense"):

@@ -63,11 +63,9 @@ import scipy.special as sps
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from ..checks import as_points
 from ..errors import GeometryError, ParameterError
-from .analytic import LINE_RADIUS
+from .analytic import LINE_RADIUS, GreenSubstrate, Layer
 from .base import BoundSubstrate
-from .layer_kernel import layer_correction
 from .patches import pair_compliance, patch_points, patch_self_compliance, rotations
 
 __all__ = ["MeshCompliance", "MeshSubstrate", "long_range_kernel", "short_range_kernel"]
@@ -309,8 +307,8 @@ class MeshCompliance:
     def _smooth_kernel(self, d: NDArray) -> NDArray:
         m = self.model
         k = long_range_kernel(d, m.mu, m.nu, self.xi)
-        if getattr(m, "_has_smooth", False):
-            k += layer_correction(d, m.mu, m.nu, m.thickness)
+        if isinstance(m, Layer):
+            k += m.correction(d)
         return k
 
     def _mesh_apply(self, f: NDArray) -> NDArray:
@@ -368,9 +366,7 @@ class MeshCompliance:
         fi = np.flatnonzero(~close)
         blocks[fi] = self._point_sum(g_short, i[fi], j[fi])
         diag = np.arange(n)
-        rot = rotations(self.angles)
-        self_blocks = rot @ patch_self_compliance(a, b, mu, nu) @ rot.transpose(0, 2, 1)
-        self_blocks -= self._point_sum(g_long, diag, diag)
+        self_blocks = self._half_space_self() - self._point_sum(g_long, diag, diag)
         self.setup_time["exact"] = time.perf_counter() - t0
         rows = np.concatenate([i, j, diag])
         cols = np.concatenate([j, i, diag])
@@ -391,17 +387,18 @@ class MeshCompliance:
         u = self._mesh_apply(f2) + (self.near @ f2.ravel()).reshape(-1, 2)
         return u.ravel() if flat else u
 
+    def _half_space_self(self) -> NDArray[np.float64]:
+        """The closed-form half-space self blocks of the patches (n, 2, 2) [µm/nN]."""
+        rot = rotations(self.angles)
+        local = patch_self_compliance(self._a, self._b, self.model.mu, self.model.nu)
+        return rot @ local @ rot.transpose(0, 2, 1)
+
     def diagonal_blocks(self) -> NDArray[np.float64]:
         """The exact self blocks ``C_kk`` (n, 2, 2) [µm/nN] (the dense path's diagonal)."""
-        a, b = self._a, self._b
-        m = self.model
-        rot = rotations(self.angles)
-        out = rot @ patch_self_compliance(a, b, m.mu, m.nu) @ rot.transpose(0, 2, 1)
-        if getattr(m, "_has_smooth", False):
+        out = self._half_space_self()
+        if isinstance(self.model, Layer):
             diag = np.arange(self.n_fa)
-            out += self._point_sum(
-                lambda dx: layer_correction(dx, m.mu, m.nu, m.thickness), diag, diag
-            )
+            out += self._point_sum(self.model.correction, diag, diag)
         return out
 
     def aslinearoperator(self):
@@ -462,6 +459,7 @@ class MeshSubstrate(BoundSubstrate):
         self.self_stiffness = np.linalg.inv(blocks)  # (n, 2, 2): the local FA self-stiffness
         self.n_solve_iterations = 0
         self._last: tuple[bytes, NDArray] | None = None  # (u, C⁻¹ u) of the last solve
+        self._green: GreenSubstrate | None = None  # the dense path, for the surface field only
 
     def apply_self_stiffness(self, v: NDArray) -> NDArray[np.float64]:
         """``W v`` with W the block diagonal of the self stiffnesses (2n,) → (2n,)."""
@@ -545,10 +543,8 @@ class MeshSubstrate(BoundSubstrate):
         Same tiered patch rules as :meth:`.analytic.GreenSubstrate.surface_displacement`
         (cost ~40 ns per (point, FA) pair).
         """
-        f = self.fa_loads(loads, u)
-        pts = as_points(points, "points")
-        out = self.model._field(pts.reshape(-1, 2), self.positions, self.angles, f)
-        out = out.reshape(pts.shape)
-        if include_prestretch:
-            out = out + self.prestretch.displacement(pts)
-        return out
+        if self._green is None:  # its compliance is never assembled: the loads are given
+            self._green = GreenSubstrate(self.model, self.positions, self.angles, self.prestretch)
+        return self._green.surface_displacement(
+            points, self.fa_loads(loads, u), include_prestretch=include_prestretch
+        )
