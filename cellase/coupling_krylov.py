@@ -39,9 +39,17 @@ the dense block is never formed.
 As in the dense path each coupled step is followed by a relaxation of the
 interior with the FAs held (the network's Newton with its local refinement)
 to :data:`~cellase.coupling.INTERIOR_ETA` × the FA residual: the slow buckling
-of the soft membrane costs the network's cheap factorisations only. The
-exact Hessian is used where ``A`` is positive definite (quadratic
-convergence), the modified one where it is not.
+of the soft membrane costs the network's cheap factorisations only.
+
+**Which Hessian.** Far from the solution the modified one (compressed bonds'
+negative geometric stiffness dropped: K and A positive definite). Near it
+(FA residual below :data:`EXACT_BELOW`) the exact one, for quadratic
+convergence: A need not be definite there, only invertible — W is not the
+substrate's stiffness C⁻¹, so ``K + PᵀWP`` can be indefinite where the true
+``K + PᵀC⁻¹P`` is positive definite (requiring it made a 203-cell monolayer
+under a 20 % uniaxial stretch stall on the modified Hessian's linear rate).
+An exact step along which the Lagrangian rises is replaced by the modified
+one.
 """
 
 from __future__ import annotations
@@ -66,9 +74,9 @@ __all__ = ["KRYLOV_MIN_FA", "krylov_coupled"]
 #: ``couple(method="auto")`` uses the matrix-free path from this many FAs on (the dense
 #: FA block of 3,000 FAs is 290 MB; its Cholesky factor costs ~5 s).
 KRYLOV_MIN_FA = 3000
-#: The exact Hessian is tried once the FA residual is below this [nN] (the modified one
-#: before: far from the solution the exact one of a monolayer is indefinite somewhere, and
-#: finding that out costs a whole factorisation).
+#: The exact Hessian is used once the FA residual is below this [nN] (the modified one
+#: before: far from the solution the exact steps of a monolayer's buckling membrane are
+#: poor, and finding that out costs a whole factorisation).
 EXACT_BELOW = 1e-2
 #: Largest displacement of one node in one coupled step [µm] (each node capped on its own).
 MAX_STEP = 2.0
@@ -165,6 +173,28 @@ def _step(factor, sub: MeshSubstrate, dof: NDArray, r: NDArray, g: NDArray, eta:
     return y + factor.solve(corr), dt, cdt, count[0], info
 
 
+def _factor_hessian(net, work, ptwp, modified: bool, solver: str, perm):
+    """``A = K + PᵀWP`` (+ a relative shift for floppy nodes) factorised; None if singular.
+
+    The exact K need not be definite (nor A: it only shifts the saddle system), so it is
+    factorised as it is (LDLᵀ-like: SuperLU without pivoting, CHOLMOD simplicial); the
+    modified K is PSD and A positive definite.
+    """
+    h = net.get_hessian(work, modified=modified).tocsr() + ptwp
+    scale = float(np.mean(np.abs(h.diagonal())))
+    a = (h + SHIFT * scale * sp.identity(h.shape[0], format="csr")).tocsc()
+    try:
+        return factorize(
+            a,
+            solver,
+            check_pd=False,
+            cholmod_mode=CHOLMOD_MODE if modified else "simplicial",
+            perm=perm,
+        )
+    except NotPositiveDefiniteError:  # exactly singular
+        return None
+
+
 def _line_search(net, work, fa, ref, state, step, alpha, wmul):
     """Move along (dx, dt) by a backtracking line search on the Lagrangian; the new state.
 
@@ -247,9 +277,11 @@ def krylov_coupled(
     -------
     (steps, history, extra)
         ``extra``: ``gmres_iterations`` (per step), ``interior_newton_steps``,
-        ``factorizations``, ``modified_steps``, ``compliance_solves`` (CG
+        ``factorizations``, ``modified_steps``, ``rejected_exact`` (exact steps
+        replaced by modified ones), ``compliance_solves`` (CG
         iterations of the R_cell evaluations), ``step_time`` (seconds per
-        step), ``factorize_s``, ``gmres_s``, ``interior_s`` (seconds in each),
+        step), ``factorize_s``, ``gmres_s`` (with the line search), ``interior_s``
+        (seconds in each),
         ``capped_nodes`` (node moves capped at :data:`MAX_STEP`, summed over steps).
     """
     history = [] if history is None else history
@@ -275,6 +307,7 @@ def krylov_coupled(
         "interior_newton_steps": 0,
         "factorizations": 0,
         "modified_steps": 0,
+        "rejected_exact": 0,
         "step_time": [],
         "factorize_s": 0.0,
         "gmres_s": 0.0,
@@ -286,7 +319,6 @@ def krylov_coupled(
     history.append(_estimate(r, g, dof, wmul))
     f0 = None
     steps = 0
-    skip_exact = False
     other = np.ones(n2, bool)
     other[dof] = False
     while True:
@@ -302,31 +334,31 @@ def krylov_coupled(
         fnorm = float(np.hypot(np.linalg.norm(r), np.linalg.norm(wmul(g))))
         f0 = fnorm if f0 is None else f0
         eta = float(np.clip(fnorm / f0, *GMRES_RTOL))
-        factor = None
-        # the modified Hessian (PSD) far from the solution; near it the exact one first
-        # (quadratic convergence), the modified one where A is not PD; after an indefinite
-        # exact one the next step goes straight to the modified one
-        near = history[-1] < EXACT_BELOW
-        for modified in (False, True) if near and not skip_exact else (True,):
-            h = net.get_hessian(work, modified=modified).tocsr() + ptwp
-            scale = float(np.mean(np.abs(h.diagonal())))
-            a = (h + SHIFT * scale * sp.identity(n2, format="csr")).tocsc()
+        # the modified Hessian (PSD) far from the solution; near it the exact one, which
+        # needs only be invertible (A shifts the saddle system, it need not be definite);
+        # the modified one again when the exact step does not descend
+        modified = history[-1] >= EXACT_BELOW
+        t_gmres = 0.0
+        while True:
             if perm is None:
-                perm = dof_permutation(nested_dissection(work.positions, _node_graph(a)))
+                h = net.get_hessian(work, modified=modified).tocsr() + ptwp
+                perm = dof_permutation(nested_dissection(work.positions, _node_graph(h)))
+            factor = _factor_hessian(net, work, ptwp, modified, solver, perm)
             extra["factorizations"] += 1
-            try:
-                factor = factorize(
-                    a, solver, check_pd=not modified, cholmod_mode=CHOLMOD_MODE, perm=perm
-                )
+            if factor is None:  # the exact A exactly singular (the modified one is PD)
+                modified = True
+                continue
+            tg = time.perf_counter()
+            dx, dt, cdt, its, info = _step(factor, sub, dof, r, g, eta)
+            t_gmres += time.perf_counter() - tg
+            if modified or float(g @ dt) - float(r @ dx) < 0.0:
                 break
-            except NotPositiveDefiniteError:
-                pass
+            extra["rejected_exact"] += 1  # an ascent direction of the Lagrangian
+            modified = True
         extra["modified_steps"] += int(modified)
-        skip_exact = near and not skip_exact and modified
+        t_factor = time.perf_counter() - ts - t_gmres
+        extra["factorize_s"] += t_factor
         tf = time.perf_counter()
-        extra["factorize_s"] += tf - ts
-        dx, dt, cdt, its, info = _step(factor, sub, dof, r, g, eta)
-        extra["gmres_s"] += time.perf_counter() - tf
         extra["gmres_iterations"].append(its)
         # nodes held only by slack bonds (floppy) may be sent far by the shifted solve: each
         # node's move is capped on its own (the interior relaxation then places them)
@@ -339,6 +371,8 @@ def krylov_coupled(
         alpha, t, ct, r, g, lag = trial
         # the interior (FAs held) relaxed on its own to a fraction of the FA residual
         ti = time.perf_counter()
+        t_gmres += ti - tf  # the line search with the step's solves
+        extra["gmres_s"] += t_gmres
         r_fa = float(np.linalg.norm(r[dof]))
         if float(np.linalg.norm(r[other])) > interior_eta * r_fa:
             inner.set_positions(work.positions, apply_constraint=False)
@@ -354,9 +388,10 @@ def krylov_coupled(
         if logfile is not None:
             print(
                 f"krylov step {steps}: FA residual {history[-1]:.3e} nN, network "
-                f"{float(np.linalg.norm(r[other])):.3e} nN, alpha {alpha:.3g}, GMRES {its} "
+                f"{float(np.linalg.norm(r[other])):.3e} nN, alpha {alpha:.3g}, "
+                f"{'modified' if modified else 'exact'} Hessian, GMRES {its} "
                 f"(info {info}, eta {eta:.1e}), {extra['step_time'][-1]:.1f} s "
-                f"(factorise {tf - ts:.1f}, GMRES {ti - tf:.1f}, interior "
+                f"(factorise {t_factor:.1f}, GMRES + line search {t_gmres:.1f}, interior "
                 f"{time.perf_counter() - ti:.1f})",
                 file=logfile,
                 flush=True,

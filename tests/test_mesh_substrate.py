@@ -63,9 +63,10 @@ def test_long_range_part_is_smooth_and_finite_at_the_origin():
 def test_short_range_part_is_below_1e_9_beyond_its_cut_off():
     for xi in (2.0, 6.0):
         x = np.array([[SHORT_RANGE_Z * xi, 0.0], [0.0, SHORT_RANGE_Z * xi * 1.1]])
-        ratio = np.abs(short_range_kernel(x, MU, NU, xi)).max() / np.abs(
-            cerruti_kernel(x, MU, NU)
-        ).max()
+        ratio = (
+            np.abs(short_range_kernel(x, MU, NU, xi)).max()
+            / np.abs(cerruti_kernel(x, MU, NU)).max()
+        )
         assert ratio < 1e-9
 
 
@@ -157,7 +158,12 @@ def test_bad_shapes(fa_set):
 @pytest.fixture(scope="module")
 def krylov_vs_dense(two_cells):
     start = cellase.relax(two_cells, 0.1, fmax=1e-7, warn=False)
-    kr = cellase.couple(two_cells, Layer(), 0.1, method="krylov", start=start)
+    # the mesh at ξ/8 (not the default ξ/6): its ~1e-9 relative error leaves the dense
+    # substrate's FA balance of the Krylov answer well inside 1e-6 nN (at ξ/6: ~1e-6)
+    fa = np.flatnonzero(two_cells.arrays["fa"])
+    ref = two_cells.arrays["reference"][fa, :2]
+    mesh = MeshSubstrate(Layer(), ref, start.fa_forces, 0.1, spacing=6.0 / 8)
+    kr = cellase.couple(two_cells, mesh, 0.1, method="krylov", start=start)
     mono = cellase.couple(two_cells, Layer(), 0.1, method="monolithic", start=start)
     return kr, mono
 
@@ -179,6 +185,42 @@ def test_krylov_equilibrium_is_one_of_the_dense_substrate(krylov_vs_dense):
     assert np.linalg.norm(r) < 1e-6
     # the network's forces are internal: the FA forces balance
     assert np.linalg.norm(kr.fa_forces_cell.sum(axis=0)) < 1e-6
+
+
+def test_an_indefinite_exact_hessian_is_factorised_not_refused(two_cells):
+    """Near the solution the Krylov path steps with the exact A = K + PᵀWP, definite or not.
+
+    A 30 % compressed monolayer: the compressed bonds' geometric stiffness makes A
+    indefinite (a Cholesky-type factorisation refuses it); the step's factorisation
+    solves with it all the same (requiring A definite stalled a 203-cell monolayer
+    under a 20 % uniaxial stretch on the modified Hessian).
+    """
+    import scipy.sparse as sp
+
+    from cellase import coupling_krylov as ck
+    from cellase.calculators import NetworkCalculator
+    from cellase.linalg import NotPositiveDefiniteError, factorize
+    from cellase.relaxation import prepare
+
+    work = prepare(two_cells, -0.3)
+    work.set_constraint()
+    fa = np.flatnonzero(work.arrays["fa"])
+    sub = MeshSubstrate(Layer(), two_cells.arrays["reference"][fa, :2], None, 0.0)
+    net = NetworkCalculator(activated=True)
+    dof = ck._fa_dofs(fa).reshape(-1, 2)
+    n2 = 2 * len(work)
+    rows = np.repeat(dof[:, :, None], 2, axis=2).ravel()
+    cols = np.repeat(dof[:, None, :], 2, axis=1).ravel()
+    ptwp = sp.csr_matrix((sub.self_stiffness.ravel(), (rows, cols)), shape=(n2, n2))
+    h = net.get_hessian(work, modified=False).tocsr() + ptwp
+    with pytest.raises(NotPositiveDefiniteError):
+        factorize(h.tocsc(), "superlu")
+    perm = ck.dof_permutation(ck.nested_dissection(work.positions, ck._node_graph(h)))
+    factor = ck._factor_hessian(net, work, ptwp, False, "auto", perm)
+    a = h + ck.SHIFT * float(np.mean(np.abs(h.diagonal()))) * sp.identity(n2)
+    b = np.random.default_rng(0).normal(size=n2)
+    x = factor.solve(b)
+    assert np.linalg.norm(a @ x - b) < 1e-9 * np.linalg.norm(b)
 
 
 def test_auto_picks_krylov_from_the_threshold(two_cells, monkeypatch):
