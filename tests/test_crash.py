@@ -133,22 +133,39 @@ def test_kill_during_the_study_summary_then_resume(reference, tmp_path):
     assert out.with_name("s_sensitivity.png").stat().st_size > 1000
 
 
+#: sitecustomize of the Ctrl-C test's job: with CELLASE_TEST_SLOW set, every case after a
+#: worker's first sleeps 3 s, so the job is surely still running when the signal lands
+#: (CI's runs of small cases could all finish between the first saved case and the signal)
+SLOW_CASES = """
+import os, time
+if os.environ.get("CELLASE_TEST_SLOW"):
+    import cellase.experiment.case as c
+    _inner, _count = c._execute, [0]
+    def _slow(case):
+        _count[0] += 1
+        if _count[0] > 1:
+            time.sleep(3.0)
+        return _inner(case)
+    c._execute = _slow
+"""
+
+
 def test_ctrl_c_is_clean(tmp_path):
     """SIGINT to the whole process group (a terminal's Ctrl-C) during a 2-worker run."""
     out = tmp_path / "r.h5"
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(SLOW_CASES)
     sets = [a for k, v in SMALL.items() for a in ("--set", f"{k}={json.dumps(v)}")]
-    # enough cases that the job is still running when the interruption arrives: a small
-    # cell's case takes well under a second now, and under CI's load 3 or 8 cells (6, 16
-    # cases) could finish between the first saved case and the signal
-    cmd = [sys.executable, "-m", "cellase", "tfm", "--cells", "30", "--seed", "4", *sets]
+    cmd = [sys.executable, "-m", "cellase", "tfm", "--cells", "3", "--seed", "4", *sets]
     cmd += ["--marker-sets", "1", "--no-figures", "--workers", "2", "--no-progress"]
     cmd += ["--out", str(out)]
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": str(TESTS.parent)}
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "PYTHONPATH": f"{hook}:{TESTS.parent}"}
     # the job must start with Ctrl-C live, as from a terminal: a runner started in the
     # background of a non-interactive shell ignores SIGINT, and children inherit that
     proc = subprocess.Popen(
         cmd,
-        env=env,
+        env={**env, "CELLASE_TEST_SLOW": "1"},
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         start_new_session=True,
@@ -172,12 +189,12 @@ def test_ctrl_c_is_clean(tmp_path):
     assert proc.returncode == 130, err
     assert "Traceback" not in err
     saved = _complete(out)
-    assert 1 <= saved < 60
-    line = f"interrupted: {saved} of 60 cases saved in {out}; rerun the same command to resume"
+    assert 1 <= saved < 6
+    line = f"interrupted: {saved} of 6 cases saved in {out}; rerun the same command to resume"
     assert err.strip().splitlines() == [line]
     print(f"Ctrl-C to exit: {seconds:.1f} s")  # shown with -s
     rerun = subprocess.run(cmd, env=env, capture_output=True, timeout=600)
-    assert rerun.returncode == 0 and _complete(out) == 60
+    assert rerun.returncode == 0 and _complete(out) == 6
 
 
 def _complete(path) -> int:

@@ -46,7 +46,7 @@ def test_bad_load_cases(kwargs, match):
 
 def test_uniaxial_has_no_single_stretch():
     with pytest.raises(ParameterError, match="uniaxial 20 % has no single stretch"):
-        Prestretch(uniaxial=0.2).stretch
+        _ = Prestretch(uniaxial=0.2).stretch
 
 
 @pytest.fixture(scope="module")

@@ -263,6 +263,7 @@ def test_displacement_error_against_the_truth():
 
 def test_the_lab_chain_measures_the_written_files(tmp_path):
     from cellase.tfm import lab
+
     field = radial_contraction(amplitude_um=0.4, width_um=6.0)
     deg = Degradation.at_snr(30.0, read_noise=2.0, drift_px=(3.7, -2.2))
     exp = make(deg, field, seed=2)
