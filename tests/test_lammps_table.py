@@ -81,6 +81,8 @@ def test_bond_outside_table_raises_and_recovers(small):
     assert calc.n_setups == 2
 
 
+@pytest.mark.slow  # ~30 s; its parts: the table's forces (above), the fallback's choice
+# (above), LAMMPS FIRE (test_lammps_calculator)
 def test_relax_under_fallback(small, monkeypatch):
     monkeypatch.setenv("CELLASE_NO_PLUGIN", "1")
     ref = cellase.relax(small, area_strain=0.1, fmax=1e-8)

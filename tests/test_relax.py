@@ -126,7 +126,9 @@ def test_ase_lbfgs_linesearch_agrees_with_newton_on_a_cell():
     np.testing.assert_allclose(f, ref.fa_forces, atol=1e-5)
 
 
-@pytest.mark.parametrize("engine", ["lbfgs", "fire"])
+# ASE's FIRE takes ~20 s here (slow: FIRE itself is also run on LAMMPS forces in
+# test_lammps_calculator)
+@pytest.mark.parametrize("engine", ["lbfgs", pytest.param("fire", marks=pytest.mark.slow)])
 def test_relax_engines_reach_tolerance(engine):
     cell = cellase.build.endothelial_cell(params=SMALL, seed=3)
     res = cellase.relax(cell, area_strain=0.0, engine=engine, fmax=0.05)
