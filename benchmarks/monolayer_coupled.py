@@ -4,8 +4,9 @@ the Newton–Krylov coupled equilibrium.
 1. ``validate`` (default part 1): :class:`cellase.substrate.MeshCompliance`
    against the dense FA compliance (``model.bind(...).compliance()``) on the FA
    sets of 1-, 5- and 20-cell monolayers (the reference's cell density, seed
-   0), Layer (100 µm) and HalfSpace, at mesh spacings ξ/4 … ξ/8 (ξ = 6 µm):
-   largest FA-displacement error relative to the largest displacement, for
+   0), Layer (100 µm) and HalfSpace, at mesh spacings ξ/4 … ξ/8 (ξ = 6 µm)
+   and interpolation orders 10–14 (:data:`MESHES`): largest
+   FA-displacement error relative to the largest displacement, for
    random loads; set-up and one application against the dense assembly and
    one dense matrix–vector product.
 2. ``couple`` (parts 2, 3, 5): ``cellase.couple(monolayer, Layer(), load)`` with
@@ -51,6 +52,8 @@ XI = 6.0
 #: ~5,000 FAs, 0.8 GB); the dense monolithic solve only up to --dense-max cells (its
 #: factorisation with the dense FA block ran out of memory at 20 cells on 24 GB).
 DENSE_CHECK_FA = 6000
+#: Part 1's meshes: (ξ / h, interpolation order).
+MESHES = ((4, 10), (5, 10), (6, 10), (8, 10), (4, 14), (5, 14), (6, 12), (6, 14))
 
 
 def _build(n_cells: int, seed: int):
@@ -83,9 +86,9 @@ def validate(n_cells: int, seed: int) -> list[dict]:
         ref = dense @ f
         t_dense_mv = time.perf_counter() - t0
         del dense
-        for ratio in (4, 5, 6, 8):
+        for ratio, order in MESHES:
             t0 = time.perf_counter()
-            op = MeshCompliance(model, pos, ang, xi=XI, spacing=XI / ratio)
+            op = MeshCompliance(model, pos, ang, xi=XI, spacing=XI / ratio, order=order)
             t_setup = time.perf_counter() - t0
             times = []
             for _ in range(3):
@@ -98,6 +101,7 @@ def validate(n_cells: int, seed: int) -> list[dict]:
                     n_fa=len(pos),
                     model=type(model).__name__,
                     ratio=ratio,
+                    order=order,
                     mesh=list(op.mesh_shape),
                     pairs=op.n_pairs,
                     err=float(np.abs(u - ref).max() / np.abs(ref).max()),
@@ -282,15 +286,15 @@ def main() -> None:
 
 
 def report(val: list[dict], cases: list[dict]) -> None:
-    print(f"\n## Matrix-free FA compliance against the dense one (ξ = {XI:g} µm, order 10)\n")
+    print(f"\n## Matrix-free FA compliance against the dense one (ξ = {XI:g} µm)\n")
     print(
-        "| cells | FAs | substrate | h | mesh | sparse pairs | max error (rel.) | set-up [s] | "
-        "apply [ms] | dense assembly [s] | dense apply [ms] |"
+        "| cells | FAs | substrate | h | order | mesh | sparse pairs | max error (rel.) | "
+        "set-up [s] | apply [ms] | dense assembly [s] | dense apply [ms] |"
     )
-    print("|---:|---:|---|---|---|---:|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---|---|---:|---|---:|---:|---:|---:|---:|---:|")
     for r in val:
         print(
-            f"| {r['cells']} | {r['n_fa']} | {r['model']} | ξ/{r['ratio']} | "
+            f"| {r['cells']} | {r['n_fa']} | {r['model']} | ξ/{r['ratio']} | {r['order']} | "
             f"{r['mesh'][0]}×{r['mesh'][1]} | {r['pairs']} | {r['err']:.1e} | "
             f"{r['setup_s']:.2f} | {1e3 * r['matvec_s']:.1f} | {r['dense_s']:.1f} | "
             f"{1e3 * r['dense_matvec_s']:.1f} |"

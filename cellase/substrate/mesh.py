@@ -46,7 +46,7 @@ evaluated without cancellation). Then
 The error against the dense path is the mesh interpolation of the smooth
 ``G_ℓ + ΔG`` (falls like ``(h/ξ)^order``) and the truncation of ``G_s``
 (~1e-9 relative); ``benchmarks/monolayer_coupled.py`` and the tests measure
-it (defaults: about 1e-8 relative in the FA displacements).
+it (defaults: about 2e-10 relative in the FA displacements).
 
 Lengths in µm, forces in nN, compliances in µm/nN.
 """
@@ -177,10 +177,10 @@ class MeshCompliance:
     spacing : float, optional
         Mesh spacing h [µm] (default ξ / 6).
     order : int
-        Interpolation points per direction (default 10). At the defaults
-        the FA displacements are within ~1e-8 (relative to the largest) of
-        the dense path's; h = ξ/4 gives ~4e-7, h = ξ/5 ~5e-8
-        (``benchmarks/monolayer_coupled.py``).
+        Interpolation points per direction (default 14). At the defaults
+        the FA displacements are within ~2e-10 (relative to the largest) of
+        the dense path's; order 10 gives ~1e-8 at the same cost (the FFTs
+        dominate), h = ξ/5 ~2e-9 (``benchmarks/monolayer_coupled.py``).
     workers : int, optional
         Threads of the FFTs (scipy.fft; default 1).
 
@@ -216,7 +216,7 @@ class MeshCompliance:
         *,
         xi: float = 6.0,
         spacing: float | None = None,
-        order: int = 10,
+        order: int = 14,
         workers: int | None = None,
     ):
         pos = np.asarray(positions, dtype=float)
