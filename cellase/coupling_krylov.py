@@ -85,6 +85,8 @@ GMRES_RTOL = (1e-10, 1e-3)
 #: GMRES restart length (Krylov vectors of 2 n_FA kept: 200 × 100,000 × 8 B = 160 MB at
 #: 50,000 FAs).
 GMRES_RESTART = 200
+#: Trial points of one line search.
+MAX_TRIALS = 20
 #: Relative diagonal shift of ``A`` for floppy nodes (as :class:`~cellase.optimize.Newton`).
 SHIFT = 1e-10
 
@@ -196,40 +198,68 @@ def _factor_hessian(net, work, ptwp, modified: bool, solver: str, perm):
 
 
 def _line_search(net, work, fa, ref, state, step, alpha, wmul):
-    """Move along (dx, dt) by a backtracking line search on the Lagrangian; the new state.
+    """Move along (dx, dt) by a line search on the Lagrangian; the new state.
 
-    Armijo on φ(α) = L(x + α dx, t + α dt), φ'(0) = −r·dx + g·dt (C t is
-    linear in α, so every trial costs one network evaluation). Where the
-    energy differences are below round-off, or φ'(0) ≥ 0 (a modified
-    Hessian far from the minimum), the FA and network residual ``‖(r, W g)‖``
-    must fall instead. Returns (α, t, C t, r, g, L).
+    φ(α) = L(x + α dx, t + α dt) and its slope φ'(α) = −r(α)·dx + g(α)·dt
+    come from one network evaluation per trial (C t is linear in α). Where
+    the change of L is resolved, Armijo backtracking (the minimum of the
+    quadratic through φ(0), φ'(0), φ(α)). Below round-off — the last steps:
+    a residual of 1e-6 nN moves L by ~1e-12 of itself — φ', exact there,
+    decides: a trial is kept when |φ'(α)| ≤ ¼ |φ'(0)|, or when the full step
+    still descends; a trial past the line minimum (φ' > 0 — bonds crossing
+    the law's tension/compression kink) is bracketed and refined by secant
+    steps on φ'. Backtracking on the residual norm there took steps of 1e-4
+    and stalled. Where φ'(0) ≥ 0 (a modified Hessian far from the minimum)
+    the FA and network residual ``‖(r, W g)‖`` must fall instead. Returns
+    (α, t, C t, r, g, L).
     """
     t0, ct0, r0, g0, lag0 = state
-    dx, dt, cdt = step
+    dx, dt, _ = step
     slope = -float(r0 @ dx) + float(g0 @ dt)
     merit0 = float(np.hypot(np.linalg.norm(r0), np.linalg.norm(wmul(g0))))
     e_tol = 64 * np.finfo(float).eps * max(abs(lag0), 1e-300)
     pos0 = work.positions.copy()
-    for _ in range(12):
-        pos = pos0.copy()
-        pos[:, :2] += alpha * dx.reshape(-1, 2)
-        work.set_positions(pos, apply_constraint=False)
-        t = t0 + alpha * dt.reshape(-1, 2)
-        ct = ct0 + alpha * cdt
-        r, g, lag = _residuals(net, work, fa, ref, t, ct)
-        merit = float(np.hypot(np.linalg.norm(r), np.linalg.norm(wmul(g))))
-        if slope < 0 and abs(lag - lag0) > e_tol:
-            decrease = lag - lag0 - 1e-4 * alpha * slope
-            if decrease <= 0:
+    lo, d_lo, hi, d_hi = 0.0, slope, None, None
+    for _ in range(MAX_TRIALS):
+        state = _trial(net, work, fa, ref, pos0, t0, ct0, step, alpha)
+        t, ct, r, g, lag = state
+        if slope >= 0:
+            if float(np.hypot(np.linalg.norm(r), np.linalg.norm(wmul(g)))) < merit0:
                 break
+            alpha *= 0.5
+            continue
+        d = -float(r @ dx) + float(g @ dt)
+        if abs(lag - lag0) > e_tol:  # L resolves the change: Armijo
+            if lag <= lag0 + 1e-4 * alpha * slope:
+                break
+            hi, d_hi = alpha, d
             # minimum of the quadratic through φ(0), φ'(0), φ(α), kept in [0.1 α, 0.5 α]
             quad = -slope * alpha * alpha / (2.0 * (lag - lag0 - slope * alpha))
-            alpha = float(np.clip(quad, 0.1 * alpha, 0.5 * alpha))
-        elif merit < merit0:
+            new = float(np.clip(quad, 0.1 * alpha, 0.5 * alpha))
+        else:  # below round-off: the slope decides
+            if abs(d) <= 0.25 * abs(slope) or (d < 0 and hi is None):
+                break
+            if d > 0:
+                hi, d_hi = alpha, d
+            else:
+                lo, d_lo = alpha, d
+            new = lo - d_lo * (hi - lo) / (d_hi - d_lo) if d_hi > 0 else 0.5 * (lo + hi)
+        width = hi - lo
+        if width <= 1e-10 * hi:
             break
-        else:
-            alpha *= 0.5
-    return alpha, t, ct, r, g, lag
+        alpha = float(np.clip(new, lo + 0.1 * width, hi - 0.1 * width))
+    return (alpha, *state)
+
+
+def _trial(net, work, fa, ref, pos0, t0, ct0, step, alpha):
+    """The state (t, C t, r, g, L) at α along the step; ``work`` moved there."""
+    dx, dt, cdt = step
+    pos = pos0.copy()
+    pos[:, :2] += alpha * dx.reshape(-1, 2)
+    work.set_positions(pos, apply_constraint=False)
+    t = t0 + alpha * dt.reshape(-1, 2)
+    ct = ct0 + alpha * cdt
+    return (t, ct, *_residuals(net, work, fa, ref, t, ct))
 
 
 def krylov_coupled(
@@ -278,7 +308,8 @@ def krylov_coupled(
     (steps, history, extra)
         ``extra``: ``gmres_iterations`` (per step), ``interior_newton_steps``,
         ``factorizations``, ``modified_steps``, ``rejected_exact`` (exact steps
-        replaced by modified ones), ``compliance_solves`` (CG
+        replaced by modified ones: ascent directions of the Lagrangian),
+        ``compliance_solves`` (CG
         iterations of the R_cell evaluations), ``step_time`` (seconds per
         step), ``factorize_s``, ``gmres_s`` (with the line search), ``interior_s``
         (seconds in each),
@@ -338,41 +369,44 @@ def krylov_coupled(
         # needs only be invertible (A shifts the saddle system, it need not be definite);
         # the modified one again when the exact step does not descend
         modified = history[-1] >= EXACT_BELOW
-        t_gmres = 0.0
+        t_factor = t_gmres = 0.0
         while True:
+            tk = time.perf_counter()
             if perm is None:
                 h = net.get_hessian(work, modified=modified).tocsr() + ptwp
                 perm = dof_permutation(nested_dissection(work.positions, _node_graph(h)))
             factor = _factor_hessian(net, work, ptwp, modified, solver, perm)
             extra["factorizations"] += 1
+            tg = time.perf_counter()
+            t_factor += tg - tk
             if factor is None:  # the exact A exactly singular (the modified one is PD)
                 modified = True
                 continue
-            tg = time.perf_counter()
             dx, dt, cdt, its, info = _step(factor, sub, dof, r, g, eta)
+            if not modified and float(g @ dt) - float(r @ dx) >= 0.0:
+                t_gmres += time.perf_counter() - tg
+                extra["rejected_exact"] += 1  # an ascent direction of the Lagrangian
+                modified = True
+                continue
+            # nodes held only by slack bonds (floppy) may be sent far by the shifted solve:
+            # each node's move is capped on its own (the interior relaxation places them)
+            move = np.hypot(dx[0::2], dx[1::2])
+            dx = (
+                dx.reshape(-1, 2) * np.minimum(1.0, MAX_STEP / np.maximum(move, 1e-300))[:, None]
+            ).ravel()
+            state = (t, ct, r, g, lag)
+            alpha, t, ct, r, g, lag = _line_search(
+                net, work, fa, ref, state, (dx, dt, cdt), 1.0, wmul
+            )
             t_gmres += time.perf_counter() - tg
-            if modified or float(g @ dt) - float(r @ dx) < 0.0:
-                break
-            extra["rejected_exact"] += 1  # an ascent direction of the Lagrangian
-            modified = True
-        extra["modified_steps"] += int(modified)
-        t_factor = time.perf_counter() - ts - t_gmres
-        extra["factorize_s"] += t_factor
-        tf = time.perf_counter()
-        extra["gmres_iterations"].append(its)
-        # nodes held only by slack bonds (floppy) may be sent far by the shifted solve: each
-        # node's move is capped on its own (the interior relaxation then places them)
-        move = np.hypot(dx[0::2], dx[1::2])
-        dx = (
-            dx.reshape(-1, 2) * np.minimum(1.0, MAX_STEP / np.maximum(move, 1e-300))[:, None]
-        ).ravel()
+            break
         extra["capped_nodes"] += int(np.count_nonzero(move > MAX_STEP))
-        trial = _line_search(net, work, fa, ref, (t, ct, r, g, lag), (dx, dt, cdt), 1.0, wmul)
-        alpha, t, ct, r, g, lag = trial
+        extra["modified_steps"] += int(modified)
+        extra["factorize_s"] += t_factor
+        extra["gmres_s"] += t_gmres
+        extra["gmres_iterations"].append(its)
         # the interior (FAs held) relaxed on its own to a fraction of the FA residual
         ti = time.perf_counter()
-        t_gmres += ti - tf  # the line search with the step's solves
-        extra["gmres_s"] += t_gmres
         r_fa = float(np.linalg.norm(r[dof]))
         if float(np.linalg.norm(r[other])) > interior_eta * r_fa:
             inner.set_positions(work.positions, apply_constraint=False)
