@@ -64,6 +64,7 @@ from numpy.typing import NDArray
 from scipy.sparse.linalg import LinearOperator, gmres
 
 from .calculators import NetworkCalculator
+from .errors import ConvergenceError
 from .linalg import NotPositiveDefiniteError, factorize
 from .optimize import CHOLMOD_MODE, Newton
 from .ordering import dof_permutation, nested_dissection
@@ -379,7 +380,12 @@ def krylov_coupled(
             extra["factorizations"] += 1
             tg = time.perf_counter()
             t_factor += tg - tk
-            if factor is None:  # the exact A exactly singular (the modified one is PD)
+            if factor is None:  # exactly singular: the exact A can be, the shifted modified not
+                if modified:
+                    raise ConvergenceError(
+                        f"couple(method='krylov'): the modified Hessian K + PᵀWP is exactly "
+                        f"singular at coupled step {steps + 1}"
+                    )
                 modified = True
                 continue
             dx, dt, cdt, its, info = _step(factor, sub, dof, r, g, eta)

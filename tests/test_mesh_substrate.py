@@ -223,6 +223,15 @@ def test_an_indefinite_exact_hessian_is_factorised_not_refused(two_cells):
     assert np.linalg.norm(a @ x - b) < 1e-9 * np.linalg.norm(b)
 
 
+def test_a_singular_hessian_is_named_not_looped_on(two_cells, monkeypatch):
+    from cellase import coupling_krylov as ck
+    from cellase.errors import ConvergenceError
+
+    monkeypatch.setattr(ck, "_factor_hessian", lambda *args: None)
+    with pytest.raises(ConvergenceError, match="exactly singular at coupled step 1"):
+        cellase.couple(two_cells, Layer(), 0.1, method="krylov")
+
+
 def test_auto_picks_krylov_from_the_threshold(two_cells, monkeypatch):
     monkeypatch.setattr(coupling, "KRYLOV_MIN_FA", 10)
     res = cellase.couple(two_cells, HalfSpace(), 0.0, max_iter=0)
