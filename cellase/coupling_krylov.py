@@ -176,19 +176,30 @@ def _step(factor, sub: MeshSubstrate, dof: NDArray, r: NDArray, g: NDArray, eta:
     return y + factor.solve(corr), dt, cdt, count[0], info
 
 
-def _factor_hessian(net, work, ptwp, modified: bool, solver: str, perm):
-    """``A = K + PᵀWP`` (+ a relative shift for floppy nodes) factorised; None if singular.
+def _self_stiffness_matrix(sub: MeshSubstrate, dof: NDArray, n2: int) -> sp.csr_matrix:
+    """``PᵀWP`` (n2 × n2): the FAs' 2 × 2 self stiffnesses W in their DOF rows and columns."""
+    pairs = dof.reshape(-1, 2)
+    rows = np.repeat(pairs[:, :, None], 2, axis=2).ravel()
+    cols = np.repeat(pairs[:, None, :], 2, axis=1).ravel()
+    return sp.csr_matrix((sub.self_stiffness.ravel(), (rows, cols)), shape=(n2, n2))
+
+
+def _shifted(h: sp.spmatrix) -> sp.csc_matrix:
+    """``h + σ I`` with σ = :data:`SHIFT` × the mean |diagonal| (floppy nodes), as CSC."""
+    scale = float(np.mean(np.abs(h.diagonal())))
+    return (h + SHIFT * scale * sp.identity(h.shape[0], format="csr")).tocsc()
+
+
+def _factor_hessian(h: sp.spmatrix, modified: bool, solver: str, perm):
+    """``A = K + PᵀWP`` (h), shifted (:func:`_shifted`), factorised; None if singular.
 
     The exact K need not be definite (nor A: it only shifts the saddle system), so it is
     factorised as it is (LDLᵀ-like: SuperLU without pivoting, CHOLMOD simplicial); the
     modified K is PSD and A positive definite.
     """
-    h = net.get_hessian(work, modified=modified).tocsr() + ptwp
-    scale = float(np.mean(np.abs(h.diagonal())))
-    a = (h + SHIFT * scale * sp.identity(h.shape[0], format="csr")).tocsc()
     try:
         return factorize(
-            a,
+            _shifted(h),
             solver,
             check_pd=False,
             cholmod_mode=CHOLMOD_MODE if modified else "simplicial",
@@ -328,10 +339,7 @@ def krylov_coupled(
     n2 = 2 * len(work)
     ref = sub.reference_positions
     t = np.array(loads, dtype=float).reshape(-1, 2)
-    w_blocks = sub.self_stiffness
-    rows = (dof.reshape(-1, 2)[:, :, None]).repeat(2, axis=2)
-    cols = (dof.reshape(-1, 2)[:, None, :]).repeat(2, axis=1)
-    ptwp = sp.csr_matrix((w_blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(n2, n2))
+    ptwp = _self_stiffness_matrix(sub, dof, n2)
     wmul = sub.apply_self_stiffness
     perm = None  # the nested-dissection order of A, from the first Hessian's pattern
     extra = {
@@ -373,10 +381,10 @@ def krylov_coupled(
         t_factor = t_gmres = 0.0
         while True:
             tk = time.perf_counter()
-            if perm is None:
-                h = net.get_hessian(work, modified=modified).tocsr() + ptwp
+            h = net.get_hessian(work, modified=modified).tocsr() + ptwp
+            if perm is None:  # the nested-dissection order, from the first Hessian's pattern
                 perm = dof_permutation(nested_dissection(work.positions, _node_graph(h)))
-            factor = _factor_hessian(net, work, ptwp, modified, solver, perm)
+            factor = _factor_hessian(h, modified, solver, perm)
             extra["factorizations"] += 1
             tg = time.perf_counter()
             t_factor += tg - tk

@@ -195,7 +195,6 @@ def test_an_indefinite_exact_hessian_is_factorised_not_refused(two_cells):
     solves with it all the same (requiring A definite stalled a 203-cell monolayer
     under a 20 % uniaxial stretch on the modified Hessian).
     """
-    import scipy.sparse as sp
 
     from cellase import coupling_krylov as ck
     from cellase.calculators import NetworkCalculator
@@ -207,17 +206,14 @@ def test_an_indefinite_exact_hessian_is_factorised_not_refused(two_cells):
     fa = np.flatnonzero(work.arrays["fa"])
     sub = MeshSubstrate(Layer(), two_cells.arrays["reference"][fa, :2], None, 0.0)
     net = NetworkCalculator(activated=True)
-    dof = ck._fa_dofs(fa).reshape(-1, 2)
     n2 = 2 * len(work)
-    rows = np.repeat(dof[:, :, None], 2, axis=2).ravel()
-    cols = np.repeat(dof[:, None, :], 2, axis=1).ravel()
-    ptwp = sp.csr_matrix((sub.self_stiffness.ravel(), (rows, cols)), shape=(n2, n2))
+    ptwp = ck._self_stiffness_matrix(sub, ck._fa_dofs(fa), n2)
     h = net.get_hessian(work, modified=False).tocsr() + ptwp
     with pytest.raises(NotPositiveDefiniteError):
         factorize(h.tocsc(), "superlu")
     perm = ck.dof_permutation(ck.nested_dissection(work.positions, ck._node_graph(h)))
-    factor = ck._factor_hessian(net, work, ptwp, False, "auto", perm)
-    a = h + ck.SHIFT * float(np.mean(np.abs(h.diagonal()))) * sp.identity(n2)
+    factor = ck._factor_hessian(h, False, "auto", perm)
+    a = ck._shifted(h)
     b = np.random.default_rng(0).normal(size=n2)
     x = factor.solve(b)
     assert np.linalg.norm(a @ x - b) < 1e-9 * np.linalg.norm(b)
