@@ -196,6 +196,9 @@ def one(n_cells: int, seed: int, spec: str, dense_max: int, path: str = "") -> d
         step_s=res.extra["step_time"],
         interior_steps=res.extra["interior_newton_steps"],
         modified=res.extra["modified_steps"],
+        local_steps=res.extra["local_steps"],
+        repaired_steps=res.extra["repaired_steps"],
+        local_iterations=res.extra["local_iterations"],
         history=res.history,
         history_time=res.history_time,
         R_cell=res.R_cell,
@@ -302,14 +305,16 @@ def report(val: list[dict], cases: list[dict]) -> None:
     print("\n## Coupled monolayer on the Layer (method='krylov', tol 1e-6 nN)\n")
     print(
         "| cells | load | nodes | FAs | rigid start [s] | operator set-up [s] | coupled steps "
-        "(GMRES its) | couple [s] | R_cell [nN] | network [nN] | Σ f_C [nN] | peak RSS [GB] |"
+        "(GMRES its of the global ones) | local / repaired steps (their Newton steps) | "
+        "couple [s] | R_cell [nN] | network [nN] | Σ f_C [nN] | peak RSS [GB] |"
     )
-    print("|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|")
+    print("|---:|---:|---:|---:|---:|---:|---|---|---:|---:|---:|---:|---:|")
     for c in cases:
         setup = sum(c["setup"].values())
         print(
             f"| {c['cells']} | {c['strain']} | {c['nodes']} | {c['n_fa']} | "
             f"{c['rigid_s']:.1f} | {setup:.1f} | {c['steps']} ({', '.join(map(str, c['gmres']))})"
+            f" | {c['local_steps']} / {c['repaired_steps']} ({c['local_iterations']})"
             f" | {c['couple_s']:.1f} | {c['R_cell']:.1e} | {c['residual_network']:.1e} | "
             f"{c['net_force']:.1e} | {c['peak_rss_gb']:.2f} |"
         )

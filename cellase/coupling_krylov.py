@@ -50,6 +50,20 @@ substrate's stiffness C⁻¹, so ``K + PᵀWP`` can be indefinite where the true
 under a 20 % uniaxial stretch stall on the modified Hessian's linear rate).
 An exact step along which the Lagrangian rises is replaced by the modified
 one.
+
+**Coupled local refinement.** Near the solution the residual can sit on a few
+FAs whose nodes hang on slack bonds at the law's tension/compression kink:
+the exact Hessian is nearly singular there, the global step sends those nodes
+several nm, across the kink, and its line search cuts it to α ~ 1e-3 (a
+203-cell monolayer under a 20 % uniaxial stretch stalled at 1.1e-6 nN so).
+As :class:`~cellase.optimize.Newton` does for the network alone, once the
+nodes carrying all but ``(LOCAL_ETA · tol)²`` of the squared residual, grown
+by three bond rings, are few (:data:`LOCAL_FRACTION`, :data:`LOCAL_MAX_FA`),
+each connected patch of them is relaxed on its own — its bonded neighbours
+held, its FAs on the dense compliance of the patch with the other FAs' loads
+held (:class:`_PatchSubstrate`) — by Newton's many cheap steps and kink-aware
+line search; the other FAs then feel the patches' new loads through one
+compliance application, which the next global step takes up.
 """
 
 from __future__ import annotations
@@ -59,15 +73,26 @@ import time
 import numpy as np
 import scipy.sparse as sp
 from ase import Atoms
+from ase.calculators.mixing import SumCalculator
 from ase.constraints import FixAtoms
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.sparse.linalg import LinearOperator, gmres
 
 from .calculators import NetworkCalculator
 from .errors import ConvergenceError
 from .linalg import NotPositiveDefiniteError, factorize
-from .optimize import CHOLMOD_MODE, Newton
+from .optimize import (
+    CHOLMOD_MODE,
+    LOCAL_STEPS,
+    Newton,
+    bond_adjacency,
+    patch_networks,
+    residual_patches,
+)
 from .ordering import dof_permutation, nested_dissection
+from .substrate.analytic import GreenSubstrate
+from .substrate.base import BoundSubstrate
+from .substrate.calculator import SubstrateCalculator
 from .substrate.mesh import MeshSubstrate
 
 __all__ = ["KRYLOV_MIN_FA", "krylov_coupled"]
@@ -90,6 +115,21 @@ GMRES_RESTART = 200
 MAX_TRIALS = 20
 #: Relative diagonal shift of ``A`` for floppy nodes (as :class:`~cellase.optimize.Newton`).
 SHIFT = 1e-10
+#: Coupled local refinement (:func:`_local_refinement`): below :data:`EXACT_BELOW`, the nodes
+#: carrying all but ``(LOCAL_ETA · tol)²`` of the squared residual, grown by ``LOCAL_RINGS``
+#: bond rings, are relaxed on their own with their FAs on the substrate — when they are at
+#: most ``LOCAL_FRACTION`` of the nodes and hold at most ``LOCAL_MAX_FA`` FAs (each patch's
+#: dense FA block).
+LOCAL_ETA = 0.25
+#: ... or, looser, all but ``(LOCAL_SHARE · ‖residual‖)²`` (the patches carrying 99 % of it).
+LOCAL_SHARE = 0.1
+LOCAL_RINGS = 3
+LOCAL_FRACTION = 0.05
+LOCAL_MAX_FA = 1000
+#: A step cut by the line search below this α, near the solution, is also tried whole with
+#: a local refinement where it failed (:func:`_repaired_step`), in up to REPAIR_PASSES passes.
+REPAIR_BELOW = 0.5
+REPAIR_PASSES = 3
 
 
 def _node_graph(a: sp.spmatrix) -> sp.csr_matrix:
@@ -209,6 +249,163 @@ def _factor_hessian(h: sp.spmatrix, modified: bool, solver: str, perm):
         return None
 
 
+class _PatchSubstrate(BoundSubstrate):
+    r"""The substrate under the FAs of one patch, the other FAs' loads held.
+
+    With the loads :math:`t_o` of all other FAs held, the patch's FA
+    displacements are :math:`u_F = C_{FF} t_F + C_{Fo} t_o`: the patch sees
+    the dense stiffness :math:`K_{FF} = C_{FF}^{-1}` about the offset
+    :math:`u_\mathrm{off} = C_{Fo} t_o = (C t)_F - C_{FF} t_F`, and
+    :math:`f_S = -K_{FF}(u - u_\mathrm{off})`. ``C_FF`` is the dense compliance
+    of the patch's FAs (:class:`~cellase.substrate.analytic.GreenSubstrate`:
+    the pairs' rules are those the matrix-free operator reproduces).
+
+    Parameters
+    ----------
+    sub : MeshSubstrate
+        The whole substrate.
+    rows : ndarray of int
+        The patch's FAs (rows of ``sub``).
+    loads, displacements : ndarray, shape (len(rows), 2)
+        Their current loads t_F [nN] and ``(C t)_F`` [µm], t of all FAs.
+    """
+
+    linear = True
+
+    def __init__(self, sub: MeshSubstrate, rows: NDArray, loads: NDArray, displacements: NDArray):
+        super().__init__(sub.model, sub.positions[rows], sub.angles[rows], sub.prestretch)
+        self._green = GreenSubstrate(self.model, self.positions, self.angles, self.prestretch)
+        c_ff = self._green.compliance()
+        self.offset = displacements - (c_ff @ loads.ravel()).reshape(-1, 2)
+
+    def forces(self, u: ArrayLike) -> NDArray[np.float64]:
+        return self._green.forces(self.fa_vectors(u, "u") - self.offset)
+
+    def stiffness(self, u: ArrayLike | None = None) -> NDArray[np.float64]:
+        return self._green.stiffness()
+
+    def energy(self, u: ArrayLike) -> float:
+        return self._green.energy(self.fa_vectors(u, "u") - self.offset)
+
+    def surface_displacement(self, points, loads=None, *, u=None, include_prestretch=False):
+        """The field of the patch's own loads (given, or ``K (u − u_off)``); the held ones' not."""
+        if u is not None:
+            loads, u = -self.forces(u), None
+        return self._green.surface_displacement(
+            points, loads, include_prestretch=include_prestretch
+        )
+
+
+def _where_local(r, g, dof, wmul, adjacency, tol) -> NDArray | None:
+    """The patches of a coupled local refinement (-1: none), or None when a global step is due.
+
+    Per node its squared residual ``|r|²`` (plus ``|W g|²`` at an FA); the
+    region of :func:`~cellase.optimize.residual_patches` (budget ``LOCAL_ETA · tol``
+    or ``LOCAL_SHARE · ‖residual‖``, the looser) if it is within
+    :data:`LOCAL_FRACTION` of the nodes and :data:`LOCAL_MAX_FA` FAs.
+    """
+    n = len(r) // 2
+    f2 = (r.reshape(n, 2) ** 2).sum(axis=1)
+    f2[dof[::2] // 2] += (wmul(g).reshape(-1, 2) ** 2).sum(axis=1)
+    budget = max(LOCAL_ETA * tol, LOCAL_SHARE * float(np.sqrt(f2.sum())))
+    patch = residual_patches(
+        adjacency, f2, budget, np.ones(n, bool), LOCAL_FRACTION * n, rings=LOCAL_RINGS
+    )
+    if patch is None or np.count_nonzero(patch[dof[::2] // 2] >= 0) > LOCAL_MAX_FA:
+        return None
+    return patch
+
+
+def _local_refinement(work, sub, fa, t, ct, patch, target, solver):
+    """Relax each patch of nodes with its FAs on the substrate, the rest held; (t, C t, stats).
+
+    Each patch (:func:`~cellase.optimize.residual_patches`) is a network of its
+    own (its bonded neighbours held, :func:`~cellase.optimize.patch_networks`)
+    whose FAs stand on :class:`_PatchSubstrate` — the other FAs' loads held —
+    relaxed by :class:`~cellase.optimize.Newton` (exact or modified Hessian,
+    the kink-aware line search) to *target*, or 100× down from its start if
+    that is looser. Where the whole step's linear model fails within a few
+    nm — nodes of slack bonds next to FAs, crossing the law's kink, with
+    near-singular stiffness — this takes the many cheap steps instead of
+    global ones. The patches' new loads move the other FAs by ``C Δt`` (one
+    compliance application): ``g`` stays exact, the next global step takes it
+    up. ``work`` is moved in place.
+    """
+    net = NetworkCalculator(activated=True)
+    row = np.full(len(work), -1, dtype=np.int64)
+    row[fa] = np.arange(len(fa))
+    pos0 = work.positions.copy()
+    pos = pos0.copy()
+    t_new = t.copy()
+    ct2 = ct.reshape(-1, 2)
+    n_patch = int(patch.max()) + 1
+    pieces = patch_networks(pos0, net.bonds(work), patch, range(n_patch), net.convention_for(work))
+    stats = {"patches": n_patch, "nodes": 0, "fas": 0, "iterations": 0}
+    for _, nodes, n_in, atoms in pieces:
+        rows = row[nodes[:n_in]]
+        mask = rows >= 0
+        rows = rows[mask]
+        inner = NetworkCalculator(activated=True)
+        if rows.size:
+            atoms.arrays["fa"] = np.concatenate([mask, np.zeros(len(nodes) - n_in, bool)])
+            held = _PatchSubstrate(sub, rows, t[rows], ct2[rows])
+            atoms.calc = SumCalculator([inner, SubstrateCalculator(held)])
+        else:
+            atoms.calc = inner
+        opt = Newton(atoms, logfile=None, norm="l2", solver=solver, localize=False)
+        f = atoms.get_forces()[:n_in, :2]
+        opt.run(fmax=max(target, 1e-2 * float(np.linalg.norm(f))), steps=LOCAL_STEPS)
+        pos[nodes[:n_in]] = atoms.positions[:n_in]
+        if rows.size:
+            t_new[rows] = -held.forces(
+                atoms.positions[:n_in][mask, :2] - sub.reference_positions[rows]
+            )
+        stats["nodes"] += n_in
+        stats["fas"] += int(rows.size)
+        stats["iterations"] += opt.nsteps
+    work.set_positions(pos, apply_constraint=False)
+    ct_new = ct + sub.operator.matvec((t_new - t).ravel())
+    return t_new, ct_new, stats
+
+
+def _repaired_step(net, work, sub, fa, state, step, adjacency, tol, solver, beat):
+    """The whole step, relaxed locally where its linear model failed; None if not below *beat*.
+
+    Where the line search cut a step near the solution, its linear model failed
+    somewhere — typically on a few nodes of slack bonds that the nearly singular
+    exact Hessian sends across the law's kink — while it holds on the rest. The
+    whole step (α = 1) is taken and the patches that carry its residual are
+    relaxed on their own (:func:`_local_refinement`, up to
+    :data:`REPAIR_PASSES` passes while the residual falls). Kept when the FA and
+    network residual ``‖(r, W g)‖`` ends below *beat* (the line search's);
+    otherwise ``work`` is put back. Returns ((t, C t, r, g, L), stats) or None.
+    """
+    pos0, t0, ct0 = state[:3]
+    kept = work.positions.copy()
+    dof = _fa_dofs(fa)
+    wmul = sub.apply_self_stiffness
+    t, ct, r, g, lag = _trial(net, work, fa, sub.reference_positions, pos0, t0, ct0, step, 1.0)
+    est = _estimate(r, g, dof, wmul)
+    best = work.positions.copy()
+    total = {"patches": 0, "nodes": 0, "fas": 0, "iterations": 0}
+    for _ in range(REPAIR_PASSES):
+        patch = _where_local(r, g, dof, wmul, adjacency, tol)
+        if patch is None:
+            break
+        target = 0.5 * LOCAL_ETA * tol / np.sqrt(patch.max() + 1)
+        t1, ct1, stats = _local_refinement(work, sub, fa, t, ct, patch, target, solver)
+        r1, g1, lag1 = _residuals(net, work, fa, sub.reference_positions, t1, ct1)
+        est1 = _estimate(r1, g1, dof, wmul)
+        for key in total:
+            total[key] += stats[key]
+        if est1 >= est:
+            break
+        t, ct, r, g, lag, est = t1, ct1, r1, g1, lag1, est1
+        best = work.positions.copy()
+    work.set_positions(best if est < beat else kept, apply_constraint=False)
+    return ((t, ct, r, g, lag), total) if est < beat else None
+
+
 def _line_search(net, work, fa, ref, state, step, alpha, wmul):
     """Move along (dx, dt) by a line search on the Lagrangian; the new state.
 
@@ -325,7 +522,9 @@ def krylov_coupled(
         iterations of the R_cell evaluations), ``step_time`` (seconds per
         step), ``factorize_s``, ``gmres_s`` (with the line search), ``interior_s``
         (seconds in each),
-        ``capped_nodes`` (node moves capped at :data:`MAX_STEP`, summed over steps).
+        ``capped_nodes`` (node moves capped at :data:`MAX_STEP`, summed over steps),
+        ``local_steps`` and ``local_iterations`` (steps by coupled local refinement,
+        and the Newton steps of their patch solves).
     """
     history = [] if history is None else history
     net = NetworkCalculator(activated=True)
@@ -353,6 +552,9 @@ def krylov_coupled(
         "gmres_s": 0.0,
         "interior_s": 0.0,
         "capped_nodes": 0,
+        "local_steps": 0,
+        "local_iterations": 0,
+        "repaired_steps": 0,
     }
     ct = sub.operator.matvec(t.ravel())
     r, g, lag = _residuals(net, work, fa, ref, t, ct)
@@ -361,6 +563,8 @@ def krylov_coupled(
     steps = 0
     other = np.ones(n2, bool)
     other[dof] = False
+    adjacency = bond_adjacency(net.bonds(work), len(work))
+    local_ok = True
     while True:
         res_net = float(np.linalg.norm(r[other]))
         if history[-1] < tol and res_net < tol:
@@ -371,6 +575,38 @@ def krylov_coupled(
         if steps >= max_iter:
             break
         ts = time.perf_counter()
+        near = local_ok and history[-1] < EXACT_BELOW
+        patch = _where_local(r, g, dof, wmul, adjacency, tol) if near else None
+        if patch is not None:  # the residual sits in a few patches: relax them on their own
+            before = history[-1]
+            t, ct, stats = _local_refinement(
+                work,
+                sub,
+                fa,
+                t,
+                ct,
+                patch,
+                0.5 * LOCAL_ETA * tol / np.sqrt(patch.max() + 1),
+                solver,
+            )
+            r, g, lag = _residuals(net, work, fa, ref, t, ct)
+            steps += 1
+            history.append(_estimate(r, g, dof, wmul))
+            local_ok = history[-1] < 0.5 * before  # else a global step next
+            extra["local_steps"] += 1
+            extra["local_iterations"] += stats["iterations"]
+            extra["step_time"].append(time.perf_counter() - ts)
+            if logfile is not None:
+                print(
+                    f"krylov step {steps}: FA residual {history[-1]:.3e} nN, network "
+                    f"{float(np.linalg.norm(r[other])):.3e} nN, local refinement of "
+                    f"{stats['patches']} patches ({stats['nodes']} nodes, {stats['fas']} FAs), "
+                    f"{stats['iterations']} Newton steps, {extra['step_time'][-1]:.1f} s",
+                    file=logfile,
+                    flush=True,
+                )
+            continue
+        local_ok = True
         fnorm = float(np.hypot(np.linalg.norm(r), np.linalg.norm(wmul(g))))
         f0 = fnorm if f0 is None else f0
         eta = float(np.clip(fnorm / f0, *GMRES_RTOL))
@@ -409,9 +645,29 @@ def krylov_coupled(
                 dx.reshape(-1, 2) * np.minimum(1.0, MAX_STEP / np.maximum(move, 1e-300))[:, None]
             ).ravel()
             state = (t, ct, r, g, lag)
+            pos_before = work.positions.copy()
             alpha, t, ct, r, g, lag = _line_search(
                 net, work, fa, ref, state, (dx, dt, cdt), 1.0, wmul
             )
+            repaired = None
+            if alpha < REPAIR_BELOW and history[-1] < EXACT_BELOW:
+                repaired = _repaired_step(
+                    net,
+                    work,
+                    sub,
+                    fa,
+                    (pos_before, *state),
+                    (dx, dt, cdt),
+                    adjacency,
+                    tol,
+                    solver,
+                    _estimate(r, g, dof, wmul),
+                )
+            if repaired is not None:
+                (t, ct, r, g, lag), stats = repaired
+                alpha = 1.0
+                extra["repaired_steps"] += 1
+                extra["local_iterations"] += stats["iterations"]
             t_gmres += time.perf_counter() - tg
             break
         extra["capped_nodes"] += int(np.count_nonzero(move > MAX_STEP))
@@ -436,7 +692,8 @@ def krylov_coupled(
         if logfile is not None:
             print(
                 f"krylov step {steps}: FA residual {history[-1]:.3e} nN, network "
-                f"{float(np.linalg.norm(r[other])):.3e} nN, alpha {alpha:.3g}, "
+                f"{float(np.linalg.norm(r[other])):.3e} nN, alpha {alpha:.3g}"
+                f"{' (whole step, locally repaired)' if repaired is not None else ''}, "
                 f"{'modified' if modified else 'exact'} Hessian, GMRES {its} "
                 f"(info {info}, eta {eta:.1e}), {extra['step_time'][-1]:.1f} s "
                 f"(factorise {t_factor:.1f}, GMRES + line search {t_gmres:.1f}, interior "

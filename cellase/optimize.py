@@ -44,8 +44,11 @@ from .topology import Bonds, fixed_dof_mask, set_bonds
 __all__ = [
     "Newton",
     "SupportsLocalRefinement",
+    "bond_adjacency",
     "calc_hessian",
     "fixed_dof_mask",
+    "patch_networks",
+    "residual_patches",
     "subnetwork",
 ]
 
@@ -180,6 +183,99 @@ def subnetwork(
 
 def _bond_subset(bonds: Bonds, mask: NDArray) -> Bonds:
     return Bonds(**{f.name: getattr(bonds, f.name)[mask] for f in fields(bonds)})
+
+
+def bond_adjacency(bonds: Bonds, n: int) -> sp.csr_matrix:
+    """The symmetric node adjacency (n × n) of a network's bonds."""
+    adj = sp.coo_matrix((np.ones(len(bonds.i)), (bonds.i, bonds.j)), shape=(n, n))
+    return (adj + adj.T).tocsr()
+
+
+def residual_patches(
+    adjacency: sp.csr_matrix,
+    f2: NDArray,
+    budget: float,
+    allowed: NDArray,
+    max_nodes: float,
+    *,
+    rings: int = 3,
+    norm: str = "l2",
+) -> NDArray | None:
+    """Where the residual is: a patch label per node (-1: none), or None if it is spread.
+
+    The region is the set of nodes carrying all but ``budget²`` of the squared
+    residual (``norm="l2"``) or each above ``budget`` (``"max"``), grown by
+    ``rings`` bond rings and restricted to the ``allowed`` nodes; its patches
+    are its connected components. None when the region is empty or has more
+    than ``max_nodes`` nodes (a global step is due).
+
+    Parameters
+    ----------
+    adjacency : scipy.sparse.csr_matrix
+        Node adjacency (:func:`bond_adjacency`).
+    f2 : ndarray, shape (n,)
+        Squared residual of each node.
+    budget : float
+        Residual left outside the region.
+    allowed : ndarray of bool, shape (n,)
+        Nodes that may belong to a patch (the free ones).
+    max_nodes : float
+        Largest region.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from cellase.topology import Bonds
+    >>> chain = sp.diags([np.ones(5), np.ones(5)], [-1, 1], shape=(6, 6)).tocsr()
+    >>> f2 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 4.0])
+    >>> residual_patches(chain, f2, 0.1, np.ones(6, bool), 6, rings=1)
+    array([-1, -1, -1, -1,  0,  0])
+    """
+    n = len(f2)
+    if norm == "l2":
+        order = np.argsort(f2)[::-1]
+        tail = np.cumsum(f2[order][::-1])[::-1]  # residual² of order[k:]
+        k = int(np.searchsorted(-tail, -(budget**2)))  # first k with tail <= budget²
+        active = np.zeros(n, bool)
+        active[order[:k]] = True
+    else:
+        active = f2 > budget**2
+    region = active.copy()
+    for _ in range(rings):
+        region |= (adjacency @ region.astype(np.float64)) > 0
+    region &= allowed
+    if not region.any() or region.sum() > max_nodes:
+        return None
+    nodes = np.flatnonzero(region)
+    _, label = connected_components(adjacency[nodes][:, nodes], directed=False)
+    patch = np.full(n, -1, dtype=np.int64)
+    patch[nodes] = label
+    return patch
+
+
+def patch_networks(positions: NDArray, bonds: Bonds, patch: NDArray, todo, convention: str):
+    """Each patch of :func:`residual_patches` as a network of its own, its neighbours held.
+
+    Yields ``(p, nodes, n_in, atoms)`` for each patch label p in *todo*: the
+    :func:`subnetwork` of every bond touching the patch, whose first ``n_in``
+    nodes (``nodes[:n_in]``, global indices) are the patch's (free) and the
+    rest their bonded neighbours (held by ``FixAtoms``). No calculator is set.
+    """
+    # every bond touching a patch belongs to exactly one (patches are components)
+    owner = np.where(patch[bonds.i] >= 0, patch[bonds.i], patch[bonds.j])
+    touch = owner >= 0
+    sub_bonds = _bond_subset(bonds, touch)
+    owner = owner[touch]
+    by_owner = np.argsort(owner, kind="stable")
+    starts = np.searchsorted(owner[by_owner], np.arange(int(patch.max()) + 2))
+    for p in list(todo):
+        rows = by_owner[starts[p] : starts[p + 1]]
+        pb = _bond_subset(sub_bonds, rows)
+        ends = np.unique(np.concatenate([pb.i, pb.j]))
+        inside = patch[ends] == p
+        nodes = np.concatenate([ends[inside], ends[~inside]])
+        n_in = int(inside.sum())
+        yield p, nodes, n_in, subnetwork(positions, pb, nodes, n_in, convention)
 
 
 #: Iteration cap of one patch solve of the local refinement (a patch left
@@ -471,41 +567,25 @@ class Newton(Optimizer):
     def _local_patches(self, f: NDArray) -> NDArray | None:
         """Patch label of every node (-1: none), or None when a global step is due.
 
-        The region is the set of nodes carrying all but ``(local_eta fmax)²``
-        of the squared force norm (l2 norm) or each above ``local_eta fmax``
-        (max norm), grown by ``local_rings`` bond rings, free nodes only; its
-        patches are its connected components.
+        The region of :func:`residual_patches` (budget ``local_eta fmax``),
+        free nodes only, at most ``local_fraction`` of them.
         """
         n = len(self.atoms)
         if self._adjacency is None:
-            bonds = self.atoms.calc.bonds(self.atoms)
-            adj = sp.coo_matrix((np.ones(len(bonds.i)), (bonds.i, bonds.j)), shape=(n, n))
-            self._adjacency = (adj + adj.T).tocsr()
+            self._adjacency = bond_adjacency(self.atoms.calc.bonds(self.atoms), n)
         full = np.zeros(2 * n)
         full[self._free] = f
-        f2 = (full.reshape(n, 2) ** 2).sum(axis=1)
         free_node = np.zeros(n, bool)
         free_node[self._free // 2] = True
-        budget = self.local_eta * self.fmax
-        if self.norm == "l2":
-            order = np.argsort(f2)[::-1]
-            tail = np.cumsum(f2[order][::-1])[::-1]  # force² of order[k:]
-            k = int(np.searchsorted(-tail, -(budget**2)))  # first k with tail <= budget²
-            active = np.zeros(n, bool)
-            active[order[:k]] = True
-        else:
-            active = f2 > budget**2
-        region = active.copy()
-        for _ in range(self.local_rings):
-            region |= (self._adjacency @ region.astype(np.float64)) > 0
-        region &= free_node
-        if not region.any() or region.sum() > self.local_fraction * free_node.sum():
-            return None
-        nodes = np.flatnonzero(region)
-        _, label = connected_components(self._adjacency[nodes][:, nodes], directed=False)
-        patch = np.full(n, -1, dtype=np.int64)
-        patch[nodes] = label
-        return patch
+        return residual_patches(
+            self._adjacency,
+            (full.reshape(n, 2) ** 2).sum(axis=1),
+            self.local_eta * self.fmax,
+            free_node,
+            self.local_fraction * free_node.sum(),
+            rings=self.local_rings,
+            norm=self.norm,
+        )
 
     def _local_step(self, pos0: NDArray, f: NDArray, patch: NDArray) -> None:
         """Relax each patch with its bonded neighbours held; write the result back.
@@ -516,8 +596,6 @@ class Newton(Optimizer):
         continues).
         """
         calc = self.atoms.calc
-        bonds = calc.bonds(self.atoms)
-        conv = calc.convention_for(self.atoms)
         n = len(pos0)
         full = np.zeros(2 * n)
         full[self._free] = f
@@ -529,22 +607,11 @@ class Newton(Optimizer):
         skip[by_size[np.cumsum(r2[by_size]) <= half**2]] = True
         todo = np.flatnonzero(~skip)
         floor = half / np.sqrt(max(len(todo), 1))
-        # every bond touching a patch belongs to exactly one (patches are components)
-        owner = np.where(patch[bonds.i] >= 0, patch[bonds.i], patch[bonds.j])
-        touch = owner >= 0
-        sub_bonds = _bond_subset(bonds, touch)
-        owner = owner[touch]
-        by_owner = np.argsort(owner, kind="stable")
-        starts = np.searchsorted(owner[by_owner], np.arange(n_patch + 1))
         pos = pos0.copy()
-        for p in todo.tolist():
-            rows = by_owner[starts[p] : starts[p + 1]]
-            pb = _bond_subset(sub_bonds, rows)
-            ends = np.unique(np.concatenate([pb.i, pb.j]))
-            inside = patch[ends] == p
-            nodes = np.concatenate([ends[inside], ends[~inside]])
-            n_in = int(inside.sum())
-            sub = subnetwork(pos, pb, nodes, n_in, conv)
+        pieces = patch_networks(
+            pos0, calc.bonds(self.atoms), patch, todo, calc.convention_for(self.atoms)
+        )
+        for p, nodes, n_in, sub in pieces:
             sub.calc = type(calc)(**calc.parameters)  # see SupportsLocalRefinement
             opt = Newton(
                 sub,

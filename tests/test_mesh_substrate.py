@@ -187,6 +187,65 @@ def test_krylov_equilibrium_is_one_of_the_dense_substrate(krylov_vs_dense):
     assert np.linalg.norm(kr.fa_forces_cell.sum(axis=0)) < 1e-6
 
 
+def _knocked(kr, rings=2, size=5e-3):
+    """The Krylov equilibrium with the nodes within *rings* bonds of one FA moved by ~size µm."""
+    from cellase.calculators import NetworkCalculator
+    from cellase.optimize import bond_adjacency
+
+    work = kr.atoms.copy()
+    work.set_constraint()
+    adj = bond_adjacency(NetworkCalculator().bonds(work), len(work))
+    near = np.zeros(len(work), bool)
+    near[kr.fa_indices[len(kr.fa_indices) // 2]] = True
+    for _ in range(rings):
+        near |= (adj @ near.astype(float)) > 0
+    pos = work.positions.copy()
+    pos[near, :2] += size * np.random.default_rng(1).normal(size=(int(near.sum()), 2))
+    work.set_positions(pos)
+    return work, near
+
+
+def test_a_local_refinement_restores_a_knocked_equilibrium(krylov_vs_dense):
+    """With the other FAs' loads held at equilibrium, a patch's own equilibrium is the whole one.
+
+    Nodes around one FA knocked by ~5 nm: the coupled local refinement (the patch's
+    FAs on the dense compliance of the patch about the held loads' offset) puts
+    nodes and loads back where the global solve had them, to solver precision.
+    """
+    from cellase import coupling_krylov as ck
+
+    kr, _ = krylov_vs_dense
+    work, near = _knocked(kr)
+    patch = np.where(near, 0, -1)
+    t = kr.extra["loads"]
+    ct = kr.substrate.operator.matvec(t.ravel())
+    t2, ct2 = t, ct
+    for _ in range(3):  # each call: to the target or 100× down, whichever is looser
+        t2, ct2, stats = ck._local_refinement(
+            work, kr.substrate, kr.fa_indices, t2, ct2, patch, 1e-9, "auto"
+        )
+        assert stats["patches"] == 1 and stats["fas"] >= 1 and stats["nodes"] == near.sum()
+    np.testing.assert_allclose(work.positions, kr.atoms.positions, atol=1e-8, rtol=0)
+    np.testing.assert_allclose(t2, t, atol=1e-7, rtol=0)
+    # the held loads' displacements carried exactly: C t2 by one more application
+    np.testing.assert_allclose(ct2, kr.substrate.operator.matvec(t2.ravel()), atol=1e-12, rtol=0)
+
+
+def test_a_localised_residual_is_taken_by_local_refinement(krylov_vs_dense):
+    """The coupled loop picks the local refinement for a residual on a few nodes, and converges."""
+    from cellase import coupling_krylov as ck
+
+    kr, _ = krylov_vs_dense
+    work, _ = _knocked(kr)
+    steps, history, extra = ck.krylov_coupled(
+        work, kr.substrate, kr.fa_indices, kr.extra["loads"], 1e-6, 20
+    )
+    assert history[-1] < 1e-6
+    assert extra["local_steps"] >= 1 and extra["local_iterations"] >= 1
+    assert steps <= 4
+    np.testing.assert_allclose(work.positions, kr.atoms.positions, atol=1e-6, rtol=0)
+
+
 def test_an_indefinite_exact_hessian_is_factorised_not_refused(two_cells):
     """Near the solution the Krylov path steps with the exact A = K + PᵀWP, definite or not.
 
