@@ -115,11 +115,12 @@ GMRES_RESTART = 200
 MAX_TRIALS = 20
 #: Relative diagonal shift of ``A`` for floppy nodes (as :class:`~cellase.optimize.Newton`).
 SHIFT = 1e-10
-#: Coupled local refinement (:func:`_local_refinement`): below :data:`EXACT_BELOW`, the nodes
+#: Coupled local refinement (:func:`_local_refinement`): below :data:`LOCAL_BELOW`, the nodes
 #: carrying all but ``(LOCAL_ETA · tol)²`` of the squared residual, grown by ``LOCAL_RINGS``
 #: bond rings, are relaxed on their own with their FAs on the substrate — when they are at
 #: most ``LOCAL_FRACTION`` of the nodes and hold at most ``LOCAL_MAX_FA`` FAs (each patch's
 #: dense FA block).
+LOCAL_BELOW = EXACT_BELOW
 LOCAL_ETA = 0.25
 #: ... or, looser, all but ``(LOCAL_SHARE · ‖residual‖)²`` (the patches carrying 99 % of it).
 LOCAL_SHARE = 0.1
@@ -316,14 +317,15 @@ def _where_local(r, g, dof, wmul, adjacency, tol) -> NDArray | None:
     return patch
 
 
-def _local_refinement(work, sub, fa, t, ct, patch, target, solver):
+def _local_refinement(work, sub, fa, t, ct, patch, tol, solver):
     """Relax each patch of nodes with its FAs on the substrate, the rest held; (t, C t, stats).
 
     Each patch (:func:`~cellase.optimize.residual_patches`) is a network of its
     own (its bonded neighbours held, :func:`~cellase.optimize.patch_networks`)
     whose FAs stand on :class:`_PatchSubstrate` — the other FAs' loads held —
     relaxed by :class:`~cellase.optimize.Newton` (exact or modified Hessian,
-    the kink-aware line search) to *target*, or 100× down from its start if
+    the kink-aware line search) to its share of half the budget,
+    ``LOCAL_ETA · tol / (2 √patches)``, or 100× down from its start if
     that is looser. Where the whole step's linear model fails within a few
     nm — nodes of slack bonds next to FAs, crossing the law's kink, with
     near-singular stiffness — this takes the many cheap steps instead of
@@ -339,6 +341,7 @@ def _local_refinement(work, sub, fa, t, ct, patch, target, solver):
     t_new = t.copy()
     ct2 = ct.reshape(-1, 2)
     n_patch = int(patch.max()) + 1
+    target = 0.5 * LOCAL_ETA * tol / np.sqrt(n_patch)
     pieces = patch_networks(pos0, net.bonds(work), patch, range(n_patch), net.convention_for(work))
     stats = {"patches": n_patch, "nodes": 0, "fas": 0, "iterations": 0}
     for _, nodes, n_in, atoms in pieces:
@@ -368,6 +371,16 @@ def _local_refinement(work, sub, fa, t, ct, patch, target, solver):
     return t_new, ct_new, stats
 
 
+def _log(logfile, step: int, estimate: float, network: float, what: str) -> None:
+    """One line of the step log (nothing without a logfile)."""
+    if logfile is not None:
+        print(
+            f"krylov step {step}: FA residual {estimate:.3e} nN, network {network:.3e} nN, {what}",
+            file=logfile,
+            flush=True,
+        )
+
+
 def _repaired_step(net, work, sub, fa, state, step, adjacency, tol, solver, beat):
     """The whole step, relaxed locally where its linear model failed; None if not below *beat*.
 
@@ -392,8 +405,7 @@ def _repaired_step(net, work, sub, fa, state, step, adjacency, tol, solver, beat
         patch = _where_local(r, g, dof, wmul, adjacency, tol)
         if patch is None:
             break
-        target = 0.5 * LOCAL_ETA * tol / np.sqrt(patch.max() + 1)
-        t1, ct1, stats = _local_refinement(work, sub, fa, t, ct, patch, target, solver)
+        t1, ct1, stats = _local_refinement(work, sub, fa, t, ct, patch, tol, solver)
         r1, g1, lag1 = _residuals(net, work, fa, sub.reference_positions, t1, ct1)
         est1 = _estimate(r1, g1, dof, wmul)
         for key in total:
@@ -575,20 +587,11 @@ def krylov_coupled(
         if steps >= max_iter:
             break
         ts = time.perf_counter()
-        near = local_ok and history[-1] < EXACT_BELOW
+        near = local_ok and history[-1] < LOCAL_BELOW
         patch = _where_local(r, g, dof, wmul, adjacency, tol) if near else None
         if patch is not None:  # the residual sits in a few patches: relax them on their own
             before = history[-1]
-            t, ct, stats = _local_refinement(
-                work,
-                sub,
-                fa,
-                t,
-                ct,
-                patch,
-                0.5 * LOCAL_ETA * tol / np.sqrt(patch.max() + 1),
-                solver,
-            )
+            t, ct, stats = _local_refinement(work, sub, fa, t, ct, patch, tol, solver)
             r, g, lag = _residuals(net, work, fa, ref, t, ct)
             steps += 1
             history.append(_estimate(r, g, dof, wmul))
@@ -596,15 +599,15 @@ def krylov_coupled(
             extra["local_steps"] += 1
             extra["local_iterations"] += stats["iterations"]
             extra["step_time"].append(time.perf_counter() - ts)
-            if logfile is not None:
-                print(
-                    f"krylov step {steps}: FA residual {history[-1]:.3e} nN, network "
-                    f"{float(np.linalg.norm(r[other])):.3e} nN, local refinement of "
-                    f"{stats['patches']} patches ({stats['nodes']} nodes, {stats['fas']} FAs), "
-                    f"{stats['iterations']} Newton steps, {extra['step_time'][-1]:.1f} s",
-                    file=logfile,
-                    flush=True,
-                )
+            _log(
+                logfile,
+                steps,
+                history[-1],
+                float(np.linalg.norm(r[other])),
+                f"local refinement of {stats['patches']} patches ({stats['nodes']} nodes, "
+                f"{stats['fas']} FAs), {stats['iterations']} Newton steps, "
+                f"{extra['step_time'][-1]:.1f} s",
+            )
             continue
         local_ok = True
         fnorm = float(np.hypot(np.linalg.norm(r), np.linalg.norm(wmul(g))))
@@ -650,7 +653,7 @@ def krylov_coupled(
                 net, work, fa, ref, state, (dx, dt, cdt), 1.0, wmul
             )
             repaired = None
-            if alpha < REPAIR_BELOW and history[-1] < EXACT_BELOW:
+            if alpha < REPAIR_BELOW and history[-1] < LOCAL_BELOW:
                 repaired = _repaired_step(
                     net,
                     work,
@@ -689,18 +692,16 @@ def krylov_coupled(
         steps += 1
         history.append(_estimate(r, g, dof, wmul))
         extra["step_time"].append(time.perf_counter() - ts)
-        if logfile is not None:
-            print(
-                f"krylov step {steps}: FA residual {history[-1]:.3e} nN, network "
-                f"{float(np.linalg.norm(r[other])):.3e} nN, alpha {alpha:.3g}"
-                f"{' (whole step, locally repaired)' if repaired is not None else ''}, "
-                f"{'modified' if modified else 'exact'} Hessian, GMRES {its} "
-                f"(info {info}, eta {eta:.1e}), {extra['step_time'][-1]:.1f} s "
-                f"(factorise {t_factor:.1f}, GMRES + line search {t_gmres:.1f}, interior "
-                f"{time.perf_counter() - ti:.1f})",
-                file=logfile,
-                flush=True,
-            )
+        _log(
+            logfile,
+            steps,
+            history[-1],
+            float(np.linalg.norm(r[other])),
+            f"alpha {alpha:.3g}{'' if repaired is None else ' (whole step, locally repaired)'}, "
+            f"{'modified' if modified else 'exact'} Hessian, GMRES {its} (info {info}, eta "
+            f"{eta:.1e}), {extra['step_time'][-1]:.1f} s (factorise {t_factor:.1f}, GMRES + "
+            f"line search {t_gmres:.1f}, interior {time.perf_counter() - ti:.1f})",
+        )
     extra["loads"] = t
     extra["compliance_solves"] = sub.n_solve_iterations
     return steps, history, extra

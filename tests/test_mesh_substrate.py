@@ -222,7 +222,7 @@ def test_a_local_refinement_restores_a_knocked_equilibrium(krylov_vs_dense):
     t2, ct2 = t, ct
     for _ in range(3):  # each call: to the target or 100× down, whichever is looser
         t2, ct2, stats = ck._local_refinement(
-            work, kr.substrate, kr.fa_indices, t2, ct2, patch, 1e-9, "auto"
+            work, kr.substrate, kr.fa_indices, t2, ct2, patch, 1e-8, "auto"
         )
         assert stats["patches"] == 1 and stats["fas"] >= 1 and stats["nodes"] == near.sum()
     np.testing.assert_allclose(work.positions, kr.atoms.positions, atol=1e-8, rtol=0)
