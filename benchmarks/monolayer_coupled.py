@@ -269,8 +269,8 @@ def main() -> None:
         for eps in args.loads.split(","):
             print(f"# couple {n} cells, load {eps}", file=sys.stderr)
             extra = [path] if path else []
-            cases.append(
-                _child(
+            try:
+                case = _child(
                     "couple",
                     n,
                     str(args.seed),
@@ -281,14 +281,22 @@ def main() -> None:
                     max_rss_gb=args.max_rss,
                     log=True,
                 )
-            )
+            except RuntimeError as err:  # reported, and the other cases still run
+                case = {"cells": int(n), "strain": eps, "failed": str(err)[-1500:]}
+            cases.append(case)
+            if args.out:  # after every case: a later failure loses nothing
+                with open(args.out, "w") as fh:
+                    json.dump({"validate": val, "couple": cases}, fh, indent=2)
     report(val, cases)
-    if args.out:
-        with open(args.out, "w") as fh:
-            json.dump({"validate": val, "couple": cases}, fh, indent=2)
 
 
 def report(val: list[dict], cases: list[dict]) -> None:
+    for c in cases:
+        if "failed" in c:
+            print(
+                f"\n**{c['cells']} cells, load {c['strain']}: failed**\n\n```\n{c['failed']}\n```"
+            )
+    cases = [c for c in cases if "failed" not in c]
     print(f"\n## Matrix-free FA compliance against the dense one (ξ = {XI:g} µm)\n")
     print(
         "| cells | FAs | substrate | h | order | mesh | sparse pairs | max error (rel.) | "

@@ -176,6 +176,45 @@ def test_sheet_mesh_and_outline():
     assert polygon_area(out) > 0 and polygon_area(out) < 10000.0
 
 
+def test_points_are_located_in_their_triangles():
+    """Every point inside the sheet is found in a triangle that holds it; outside: -1.
+
+    Far from the origin (a monolayer's coordinates) and with points on edges and
+    nodes, where a trapezoid-map finder can call a valid mesh invalid.
+    """
+    from cellase.build.geometry import locate_in_triangles
+
+    ell = 480.0 + np.array([[0, 0], [20, 0], [20, 8], [8, 8], [8, 20], [0, 20]], float)
+    m = sheet_mesh(ell, 1.5)
+    p, t = m.p.T, m.t.T
+    rng = np.random.default_rng(3)
+    q = np.concatenate(
+        [
+            rng.uniform(478.0, 502.0, size=(3000, 2)),
+            0.5 * (p[t[:, 0]] + p[t[:, 1]]),  # edge midpoints
+            p[:50],  # nodes
+        ]
+    )
+    cell = locate_in_triangles(p, t, q)
+    shape = shapely.Polygon(ell).buffer(1e-9)
+    inside = shapely.contains_xy(shape, q[:, 0], q[:, 1])
+    assert np.array_equal(cell >= 0, inside)
+    a, b, c = p[t[cell[inside], 0]], p[t[cell[inside], 1]], p[t[cell[inside], 2]]
+    qq = q[inside]
+
+    def area(u, v, w):
+        return (v[:, 0] - u[:, 0]) * (w[:, 1] - u[:, 1]) - (w[:, 0] - u[:, 0]) * (
+            v[:, 1] - u[:, 1]
+        )
+
+    # the three sub-triangles of a held point have the triangle's orientation (skfem sorts
+    # each element's nodes, so either) or none, and add up to it
+    whole = area(a, b, c)
+    parts = np.stack([area(qq, b, c), area(a, qq, c), area(a, b, qq)]) * np.sign(whole)
+    assert parts.min() > -1e-9
+    np.testing.assert_allclose(parts.sum(axis=0), np.abs(whole), rtol=1e-9)
+
+
 # -- the truth: a relaxed monolayer on a rigid substrate ------------------------------
 
 

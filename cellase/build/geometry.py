@@ -1,4 +1,4 @@
-"""Plane geometry for the cell networks: convex polygons and ellipses.
+"""Plane geometry for the cell networks: convex polygons, ellipses, triangle meshes.
 
 Conventions: points are arrays of shape ``(..., 2)`` in µm; polygons are
 ``(k, 2)`` vertex arrays, counter-clockwise (CCW) once validated, without a
@@ -28,6 +28,7 @@ from ..errors import GeometryError
 __all__ = [
     "Ellipse",
     "boundary_position",
+    "locate_in_triangles",
     "clip_convex_polygon",
     "clip_segments",
     "convex_hull",
@@ -537,3 +538,81 @@ class Ellipse:
             "semi_axes": [float(self.semi_major), float(self.semi_minor)],
             "angle_deg": float(self.angle_deg),
         }
+
+
+def locate_in_triangles(
+    nodes: ArrayLike, triangles: ArrayLike, points: ArrayLike, *, chunk: int = 4096
+) -> NDArray[np.int64]:
+    """The triangle of a mesh holding each point (-1 outside every one).
+
+    Candidates are the triangles with the nearest centroids (8, then 64, then
+    every triangle, for the few points left), tested by barycentric
+    coordinates with a relative tolerance of 1e-10, so that a point on an edge
+    is found in one of the two triangles. Needs no valid triangulation in any
+    stronger sense (slivers, nearly coincident nodes are fine), memory
+    O(points + triangles) per round.
+
+    Parameters
+    ----------
+    nodes : array_like, shape (2, n) or (n, 2)
+        Node coordinates (``(2, n)`` as scikit-fem's ``mesh.p`` when n != 2).
+    triangles : array_like of int, shape (3, m) or (m, 3)
+        Node indices of each triangle (``(3, m)`` as ``mesh.t`` when m != 3).
+    points : array_like, shape (k, 2)
+        Query points.
+    chunk : int
+        Points per vectorised batch.
+
+    Returns
+    -------
+    ndarray of int, shape (k,)
+
+    Examples
+    --------
+    >>> nodes = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]]
+    >>> tris = [[0, 1, 2], [1, 3, 2]]
+    >>> locate_in_triangles(nodes, tris, [[0.2, 0.2], [0.9, 0.8], [0.4, 0.4], [2.0, 0.0]])
+    array([ 0,  1,  0, -1])
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(nodes, dtype=float).reshape(-1, 2)
+    t = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    q = np.asarray(points, dtype=float).reshape(-1, 2)
+    out = np.full(len(q), -1, dtype=np.int64)
+    if not len(q) or not len(t):
+        return out
+    a, b, c = p[t[:, 0]], p[t[:, 1]], p[t[:, 2]]
+    e1, e2 = b - a, c - a
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    tree = cKDTree((a + b + c) / 3.0)
+
+    def inside(idx: NDArray, cand: NDArray) -> NDArray:
+        # barycentric (λ1, λ2) of q[idx] in each candidate triangle, (len(idx), k)
+        d = q[idx, None, :] - a[cand]
+        l1 = (d[..., 0] * e2[cand, 1] - d[..., 1] * e2[cand, 0]) / det[cand]
+        l2 = (e1[cand, 0] * d[..., 1] - e1[cand, 1] * d[..., 0]) / det[cand]
+        tol = 1e-10  # barycentric coordinates are dimensionless
+        return (l1 >= -tol) & (l2 >= -tol) & (l1 + l2 <= 1.0 + tol) & (det[cand] != 0)
+
+    todo = np.arange(len(q))
+    for k in (8, 64):
+        k = min(k, len(t))
+        for s in range(0, len(todo), chunk):
+            idx = todo[s : s + chunk]
+            _, cand = tree.query(q[idx], k=k)
+            cand = np.asarray(cand).reshape(len(idx), k)
+            hit = inside(idx, cand)
+            got = hit.any(axis=1)
+            out[idx[got]] = cand[got, np.argmax(hit[got], axis=1)]
+        todo = todo[out[todo] < 0]
+        if not len(todo) or k == len(t):
+            return out
+    every = np.arange(len(t))
+    step = max(1, chunk * 64 // len(t))
+    for s in range(0, len(todo), step):  # the few left: every triangle
+        idx = todo[s : s + step]
+        hit = inside(idx, np.broadcast_to(every, (len(idx), len(t))))
+        got = hit.any(axis=1)
+        out[idx[got]] = np.argmax(hit[got], axis=1)
+    return out

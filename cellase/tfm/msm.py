@@ -86,7 +86,7 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import Delaunay
 
-from ..build.geometry import convex_hull, polygon_area
+from ..build.geometry import convex_hull, locate_in_triangles, polygon_area
 from ..checks import as_points, check_patch_size, check_poisson, check_positive
 from ..errors import GeometryError, ParameterError
 from ..linalg import factorize
@@ -503,19 +503,16 @@ class MonolayerStress:
 def _point_load_vector(basis, pts: NDArray, loads: NDArray) -> tuple[NDArray, NDArray]:
     """Load vector of point forces ``loads`` (m, 2) [nN] at ``pts`` (m, 2), and the found mask.
 
-    Elements are found with matplotlib's trapezoid-map finder (O(log n) per
-    point; skfem's own finder falls back to testing every element, which
-    needs memory ∝ points × elements), then the basis functions are
-    evaluated at each point, vectorised over the points.
+    Elements are found by :func:`~cellase.build.geometry.locate_in_triangles`
+    (nearest centroids, then barycentric tests; skfem's own finder falls back
+    to testing every element, which needs memory ∝ points × elements), then
+    the basis functions are evaluated at each point, vectorised over them.
     """
-    from matplotlib.tri import Triangulation
-
     mesh = basis.mesh
     out = np.zeros(basis.N)
     if not len(pts):
         return out, np.zeros(0, dtype=bool)
-    finder = Triangulation(mesh.p[0], mesh.p[1], mesh.t.T).get_trifinder()
-    cells = np.asarray(finder(pts[:, 0], pts[:, 1]), dtype=np.int64)
+    cells = locate_in_triangles(mesh.p.T, mesh.t.T, pts)
     found = cells >= 0
     cells, pts, loads = cells[found], pts[found], loads[found]
     for k in range(0, len(pts), PROBE_CHUNK):
