@@ -176,6 +176,40 @@ def test_sheet_mesh_and_outline():
     assert polygon_area(out) > 0 and polygon_area(out) < 10000.0
 
 
+#: The convex-hull outline of a 203-cell monolayer coupled at 10 % (seed 0): its long,
+#: nearly straight sides gave Delaunay slivers (area ~1e-11 µm², 150 µm long) that made
+#: the sheet's stiffness indefinite (2 pivots <= 0) in floating point.
+HULL_203 = [
+    [-522.998536, 45.212665], [-522.899757, -204.611869], [-522.550729, -480.066419],
+    [-522.229997, -518.761482], [-521.429396, -521.321234], [-521.090419, -522.028464],
+    [-493.778686, -522.992717], [-476.097099, -523.095722], [-241.576996, -523.48796],
+    [119.813235, -522.970223], [344.839747, -522.544514], [507.091405, -521.865662],
+    [520.880758, -521.401139], [520.988891, -520.281239], [521.207296, -517.6306],
+    [522.248833, -466.270863], [522.950096, -335.742709], [523.079246, 229.252955],
+    [523.019853, 425.668357], [522.597472, 514.507961], [521.200649, 522.28646],
+    [515.780138, 522.70393], [513.005441, 522.808879], [507.956972, 522.990048],
+    [-5.572973, 523.069423], [-473.056127, 522.865909], [-492.125778, 522.685647],
+    [-519.692808, 521.875989], [-520.459981, 520.188832], [-522.058369, 516.65926],
+    [-522.540232, 501.367652], [-522.991587, 409.494419],
+]  # fmt: skip
+
+
+def test_a_long_nearly_straight_outline_meshes_without_slivers():
+    m = sheet_mesh(HULL_203, 4.0)
+    x, y = m.p[:, m.t]
+    cross = np.abs((x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0]))
+    longest = np.max(
+        [(x[i] - x[j]) ** 2 + (y[i] - y[j]) ** 2 for i, j in ((0, 1), (1, 2), (2, 0))], 0
+    )
+    assert (cross / longest).min() > 0.1  # no sliver (a lattice triangle: √3/2)
+    assert 0.5 * cross.sum() == pytest.approx(polygon_area(np.asarray(HULL_203)), rel=1e-9)
+    # the sheet is solvable: a balanced pair of point loads
+    ms = infer_stress(positions=[[-100.0, 0.0], [100.0, 0.0]], forces=[[1.0, 0.0], [-1.0, 0.0]],
+                      domain=HULL_203, mesh_um=10.0)  # fmt: skip
+    s = ms.element_stress
+    assert np.isfinite(s).all() and np.abs(s).max() > 1e-4
+
+
 def test_points_are_located_in_their_triangles():
     """Every point inside the sheet is found in a triangle that holds it; outside: -1.
 
