@@ -371,11 +371,15 @@ def _local_refinement(work, sub, fa, t, ct, patch, tol, solver):
     return t_new, ct_new, stats
 
 
-def _log(logfile, step: int, estimate: float, network: float, what: str) -> None:
-    """One line of the step log (nothing without a logfile)."""
+def _end_step(logfile, steps, history, extra, ts, r, g, dof, wmul, other, what, detail=""):
+    """Record a finished step (its FA residual, its seconds) and log it (with a logfile)."""
+    history.append(_estimate(r, g, dof, wmul))
+    extra["step_time"].append(time.perf_counter() - ts)
     if logfile is not None:
         print(
-            f"krylov step {step}: FA residual {estimate:.3e} nN, network {network:.3e} nN, {what}",
+            f"krylov step {steps}: FA residual {history[-1]:.3e} nN, network "
+            f"{float(np.linalg.norm(r[other])):.3e} nN, {what}, "
+            f"{extra['step_time'][-1]:.1f} s{detail}",
             file=logfile,
             flush=True,
         )
@@ -594,20 +598,14 @@ def krylov_coupled(
             t, ct, stats = _local_refinement(work, sub, fa, t, ct, patch, tol, solver)
             r, g, lag = _residuals(net, work, fa, ref, t, ct)
             steps += 1
-            history.append(_estimate(r, g, dof, wmul))
-            local_ok = history[-1] < 0.5 * before  # else a global step next
             extra["local_steps"] += 1
             extra["local_iterations"] += stats["iterations"]
-            extra["step_time"].append(time.perf_counter() - ts)
-            _log(
-                logfile,
-                steps,
-                history[-1],
-                float(np.linalg.norm(r[other])),
+            what = (
                 f"local refinement of {stats['patches']} patches ({stats['nodes']} nodes, "
-                f"{stats['fas']} FAs), {stats['iterations']} Newton steps, "
-                f"{extra['step_time'][-1]:.1f} s",
+                f"{stats['fas']} FAs), {stats['iterations']} Newton steps"
             )
+            _end_step(logfile, steps, history, extra, ts, r, g, dof, wmul, other, what)
+            local_ok = history[-1] < 0.5 * before  # else a global step next
             continue
         local_ok = True
         fnorm = float(np.hypot(np.linalg.norm(r), np.linalg.norm(wmul(g))))
@@ -690,18 +688,16 @@ def krylov_coupled(
             r, g, lag = _residuals(net, work, fa, ref, t, ct)
         extra["interior_s"] += time.perf_counter() - ti
         steps += 1
-        history.append(_estimate(r, g, dof, wmul))
-        extra["step_time"].append(time.perf_counter() - ts)
-        _log(
-            logfile,
-            steps,
-            history[-1],
-            float(np.linalg.norm(r[other])),
+        what = (
             f"alpha {alpha:.3g}{'' if repaired is None else ' (whole step, locally repaired)'}, "
             f"{'modified' if modified else 'exact'} Hessian, GMRES {its} (info {info}, eta "
-            f"{eta:.1e}), {extra['step_time'][-1]:.1f} s (factorise {t_factor:.1f}, GMRES + "
-            f"line search {t_gmres:.1f}, interior {time.perf_counter() - ti:.1f})",
+            f"{eta:.1e})"
         )
+        detail = (
+            f" (factorise {t_factor:.1f}, GMRES + line search {t_gmres:.1f}, interior "
+            f"{time.perf_counter() - ti:.1f})"
+        )
+        _end_step(logfile, steps, history, extra, ts, r, g, dof, wmul, other, what, detail)
     extra["loads"] = t
     extra["compliance_solves"] = sub.n_solve_iterations
     return steps, history, extra
