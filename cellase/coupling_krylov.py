@@ -291,7 +291,7 @@ class _PatchSubstrate(BoundSubstrate):
     def surface_displacement(self, points, loads=None, *, u=None, include_prestretch=False):
         """The field of the patch's own loads (given, or ``K (u − u_off)``); the held ones' not."""
         if u is not None:
-            loads, u = -self.forces(u), None
+            loads = -self.forces(u)
         return self._green.surface_displacement(
             points, loads, include_prestretch=include_prestretch
         )
@@ -306,13 +306,14 @@ def _where_local(r, g, dof, wmul, adjacency, tol) -> NDArray | None:
     :data:`LOCAL_FRACTION` of the nodes and :data:`LOCAL_MAX_FA` FAs.
     """
     n = len(r) // 2
+    fa = dof[::2] // 2
     f2 = (r.reshape(n, 2) ** 2).sum(axis=1)
-    f2[dof[::2] // 2] += (wmul(g).reshape(-1, 2) ** 2).sum(axis=1)
+    f2[fa] += (wmul(g).reshape(-1, 2) ** 2).sum(axis=1)
     budget = max(LOCAL_ETA * tol, LOCAL_SHARE * float(np.sqrt(f2.sum())))
     patch = residual_patches(
         adjacency, f2, budget, np.ones(n, bool), LOCAL_FRACTION * n, rings=LOCAL_RINGS
     )
-    if patch is None or np.count_nonzero(patch[dof[::2] // 2] >= 0) > LOCAL_MAX_FA:
+    if patch is None or np.count_nonzero(patch[fa] >= 0) > LOCAL_MAX_FA:
         return None
     return patch
 
@@ -539,8 +540,9 @@ def krylov_coupled(
         step), ``factorize_s``, ``gmres_s`` (with the line search), ``interior_s``
         (seconds in each),
         ``capped_nodes`` (node moves capped at :data:`MAX_STEP`, summed over steps),
-        ``local_steps`` and ``local_iterations`` (steps by coupled local refinement,
-        and the Newton steps of their patch solves).
+        ``local_steps``, ``repaired_steps`` and ``local_iterations`` (steps by coupled
+        local refinement, global steps taken whole with a local repair, and the Newton
+        steps of all their patch solves).
     """
     history = [] if history is None else history
     net = NetworkCalculator(activated=True)

@@ -225,7 +225,6 @@ def residual_patches(
     Examples
     --------
     >>> import numpy as np
-    >>> from cellase.topology import Bonds
     >>> chain = sp.diags([np.ones(5), np.ones(5)], [-1, 1], shape=(6, 6)).tocsr()
     >>> f2 = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 4.0])
     >>> residual_patches(chain, f2, 0.1, np.ones(6, bool), 6, rings=1)

@@ -245,15 +245,14 @@ def sheet_mesh(domain: ArrayLike, mesh_um: float):
     c = pts[tri].mean(axis=1)
     keep = shapely.contains_xy(shape, c[:, 0], c[:, 1])
     tri = tri[keep]
-    # CCW, and no flat triangle: Delaunay also fills the hull of nearly collinear boundary
-    # points (a long edge of a convex hull outline) with slivers of area ~1e-11 µm² and
-    # 150 µm long, whose stiffness made the sheet's matrix indefinite in floating point
+    # no flat triangle: Delaunay also fills the hull of nearly collinear boundary points (a
+    # long edge of a convex hull outline) with slivers of area ~1e-11 µm² and 150 µm long,
+    # whose stiffness made the sheet's matrix indefinite in floating point. (No orientation
+    # fix: MeshTri sorts each element's nodes, and nothing here needs one.)
     d1, d2 = pts[tri[:, 1]] - pts[tri[:, 0]], pts[tri[:, 2]] - pts[tri[:, 0]]
     cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
     longest = np.max([(d1**2).sum(1), (d2**2).sum(1), ((d2 - d1) ** 2).sum(1)], axis=0)
-    good = np.abs(cross) > 1e-6 * longest
-    tri, cross = tri[good], cross[good]
-    tri[cross < 0] = tri[cross < 0][:, [0, 2, 1]]
+    tri = tri[np.abs(cross) > 1e-6 * longest]
     used = np.unique(tri)
     remap = np.full(len(pts), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
