@@ -281,6 +281,78 @@ def patch_networks(positions: NDArray, bonds: Bonds, patch: NDArray, todo, conve
 #: unconverged is taken up again by the next round).
 LOCAL_STEPS = 200
 
+#: A local-refinement step that leaves more than this fraction of the force
+#: norm is followed by one global step: the residual it could not remove is
+#: coupled beyond its patches (on a single cell the local steps near the end
+#: of an interior relaxation took |f| down by only ~0.8 each, at twice the
+#: cost of a global step that converges quadratically there).
+LOCAL_MIN_REDUCTION = 0.5
+
+
+class _FreeBlock:
+    """Where each entry of a Hessian's free-DOF block sits in the full Hessian's data.
+
+    Built once per sparsity pattern: an extraction is then one gather of the
+    data (SciPy's sparse slicing re-derives the index structure on every
+    call: 2 ms of a cell's 30 ms Newton step). After :meth:`reorder` the
+    gather builds the block with its rows and columns in a factorisation's
+    elimination order, so that the next factorisations of the pattern skip
+    the ordering (:class:`cellase.linalg.SPDFactor`'s *perm*).
+    """
+
+    def __init__(self, h: sp.csr_matrix, free: NDArray):
+        self.pattern = (h.indices.copy(), h.indptr.copy())
+        self.free = free
+        self.n = len(free)
+        self.order = None
+        self.ordered = None  # the order of a first factorisation, not yet used to gather
+        marker = sp.csr_matrix(
+            (np.arange(1, h.nnz + 1, dtype=np.float64), h.indices, h.indptr), shape=h.shape
+        )
+        self._set(marker[free][:, free].tocsc())
+
+    def _set(self, marker: sp.csc_matrix) -> None:
+        marker.sort_indices()
+        self.take = marker.data.astype(np.int64) - 1
+        self.indices, self.indptr = marker.indices, marker.indptr
+        rows = np.repeat(np.arange(self.n), np.diff(marker.indptr))
+        self.diag = np.flatnonzero(marker.indices == rows)
+        if len(self.diag) != self.n:  # a free node without bonds: no diagonal entry
+            self.diag = None
+
+    def fits(self, h: sp.csr_matrix) -> bool:
+        """Whether *h* has the pattern this map was built for."""
+        indices, indptr = self.pattern
+        return (
+            h.indptr is indptr and h.indices is indices
+        ) or (  # SciPy does not keep the arrays' identity through csr_matrix()
+            len(h.indices) == len(indices)
+            and np.array_equal(h.indptr, indptr)
+            and np.array_equal(h.indices, indices)
+        )
+
+    def reorder(self, order: NDArray) -> None:
+        """Gather the block in *order* (an elimination order of the free DOFs) from now on."""
+        self.ordered = None
+        if self.diag is None:
+            return
+        marker = sp.csc_matrix(
+            (self.take + 1.0, self.indices, self.indptr), shape=(self.n, self.n)
+        )
+        self._set(marker[order][:, order].tocsc())
+        self.order = np.asarray(order)
+
+    def extract(self, h: sp.csr_matrix, shift: float) -> sp.csc_matrix:
+        """The free block of *h* plus ``shift`` × its mean |diagonal| on the diagonal."""
+        if self.diag is None:
+            sub = h[self.free][:, self.free].tocsc()
+            scale = max(float(np.mean(np.abs(sub.diagonal()))), np.finfo(float).tiny)
+            return (sub + shift * scale * sp.identity(self.n, format="csc")).tocsc()
+        data = h.data[self.take]
+        scale = max(float(np.mean(np.abs(data[self.diag]))), np.finfo(float).tiny)
+        data[self.diag] += shift * scale
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
 
 class Newton(Optimizer):
     """Sparse Newton minimiser with a modified Hessian and a backtracking line search.
@@ -424,6 +496,7 @@ class Newton(Optimizer):
         self._block_cache = None
         self._skip_exact = False
         self._force0 = None  # ‖f‖ of the first step (forcing terms)
+        self._local_from = None  # ‖f‖ before the last step, if it was a local one
         self.localize = self._localizable(atoms, fixed, localize)
 
     def _localizable(self, atoms: Atoms, fixed: NDArray, localize: bool | str) -> bool:
@@ -461,39 +534,39 @@ class Newton(Optimizer):
         return super().gradient_converged(gradient)
 
     # ------------------------------------------------------------------
-    def _shifted_hessian(self, modified: bool) -> sp.csc_matrix:
-        """``H + σ I`` on the free DOFs, as CSC.
+    def _shifted_hessian(self, modified: bool) -> tuple[sp.csc_matrix, NDArray | None]:
+        """``H + σ I`` on the free DOFs, as CSC, and the order it is permuted in (or None).
 
         The free-DOF block is cut out of the full Hessian by an index map
-        computed once per sparsity pattern (the calculator's
-        :class:`~cellase.calculators.network.HessianPattern` keeps it fixed),
-        not by sparse slicing on every step.
+        computed once per sparsity pattern (:class:`_FreeBlock`), not by
+        sparse slicing on every step; once a factorisation has ordered that
+        pattern, the map builds the matrix in that order directly.
         """
-        free = self._free
         h = calc_hessian(self.atoms.calc, self.atoms, modified=modified)
-        cache = self._block_cache
-        if cache is None or cache[0] is not h.indices or cache[1] is not h.indptr:
-            marker = sp.csr_matrix(
-                (np.arange(1, h.nnz + 1, dtype=np.float64), h.indices, h.indptr), shape=h.shape
-            )
-            block = marker[free][:, free].tocsc()
-            block.sort_indices()
-            take = block.data.astype(np.int64) - 1
-            rows = np.repeat(np.arange(len(free)), np.diff(block.indptr))
-            diag = np.flatnonzero(block.indices == rows)
-            if len(diag) != len(free):  # a free node without bonds: no diagonal entry
-                diag = None
-            cache = (h.indices, h.indptr, take, block.indices, block.indptr, diag)
-            self._block_cache = cache
-        _, _, take, indices, indptr, diag = cache
-        if diag is None:
-            sub = h[free][:, free].tocsc()
-            scale = max(float(np.mean(np.abs(sub.diagonal()))), np.finfo(float).tiny)
-            return (sub + self.shift * scale * sp.identity(len(free), format="csc")).tocsc()
-        data = h.data[take]
-        scale = max(float(np.mean(np.abs(data[diag]))), np.finfo(float).tiny)
-        data[diag] += self.shift * scale
-        return sp.csc_matrix((data, indices, indptr), shape=(len(free), len(free)))
+        block = self._block_cache
+        if block is None or not block.fits(h):
+            block = self._block_cache = _FreeBlock(h, self._free)
+        elif block.order is None and block.ordered is not None:
+            # a pattern factorised once is likely to be factorised again (regathering pays from
+            # the second time on: the many one-step patch solves of the local refinement skip it)
+            block.reorder(block.ordered)
+        return block.extract(h, self.shift), block.order
+
+    def _factorize(self, modified: bool, check_pd: bool, rtol: float):
+        """Factorise this step's shifted Hessian, in the pattern's remembered order."""
+        a, order = self._shifted_hessian(modified)
+        fac = factorize(
+            a,
+            self.solver,
+            check_pd=check_pd,
+            cholmod_mode=CHOLMOD_MODE,
+            rtol=rtol,
+            perm=order,
+            permuted=order is not None,
+        )
+        if order is None and getattr(fac, "order", None) is not None:
+            self._block_cache.ordered = fac.order  # used from the pattern's next factorisation
+        return fac
 
     def _forcing(self, f: NDArray) -> float:
         """The relative residual of this step's solve by an iterative backend (η_k)."""
@@ -517,20 +590,12 @@ class Newton(Optimizer):
             # the modified one (PSD everywhere) would converge only linearly on soft modes
             self.n_factorizations += 1
             try:
-                return factorize(
-                    self._shifted_hessian(False), self.solver, cholmod_mode=CHOLMOD_MODE, rtol=rtol
-                ).solve(f)
+                return self._factorize(False, True, rtol).solve(f)
             except NotPositiveDefiniteError:
                 self._skip_exact = True
         elif self._skip_exact:
             self._skip_exact = False
-        p = factorize(
-            self._shifted_hessian(self.modified),
-            self.solver,
-            check_pd=False,
-            cholmod_mode=CHOLMOD_MODE,
-            rtol=rtol,
-        ).solve(f)
+        p = self._factorize(self.modified, False, rtol).solve(f)
         self.n_factorizations += 1
         self.n_modified += 1
         return p
@@ -549,10 +614,13 @@ class Newton(Optimizer):
         e0, f0 = self._evaluate(pos0)
         if free.size == 0:
             return
-        if self.localize and getattr(self, "fmax", None) is not None:
+        before, self._local_from = self._local_from, None
+        stalled = before is not None and float(np.linalg.norm(f0)) > LOCAL_MIN_REDUCTION * before
+        if self.localize and getattr(self, "fmax", None) is not None and not stalled:
             patch = self._local_patches(f0)
             if patch is not None:
                 self._local_step(pos0, f0, patch)
+                self._local_from = float(np.linalg.norm(f0))
                 return
         p = self._newton_direction(f0)
         disp = np.zeros(2 * len(atoms))

@@ -169,6 +169,89 @@ def test_newton_solver_names_and_local_refinement_protocol(cell):
         Newton(summed, localize=True)
 
 
+def test_superlu_order_is_reused_exactly():
+    """A factorisation's elimination order, handed to the next one, gives the same solution.
+
+    ``SPDFactor.order`` is a permutation; factorising ``A[order][:, order]``
+    (``permuted=True``) or A with ``perm=order`` solves A x = b as SuperLU's
+    own ordering does, with the same fill.
+    """
+    import scipy.sparse as sp
+
+    from cellase.linalg import SPDFactor
+
+    atoms = delaunay_network(seed=3, n=200, size=30.0, activation=0.9, hold_every=5)
+    h = NetworkCalculator().get_hessian(atoms, modified=True)
+    free = np.flatnonzero(~cellase.optimize.fixed_dof_mask(atoms).ravel())
+    a = (h[free][:, free] + 1e-8 * sp.identity(len(free))).tocsc()
+    b = np.random.default_rng(0).normal(size=len(free))
+    first = SPDFactor(a, "superlu")
+    order = first.order
+    assert sorted(order.tolist()) == list(range(len(free)))
+    x = first.solve(b)
+    np.testing.assert_allclose(a @ x, b, rtol=0, atol=1e-9 * np.abs(b).max())
+    again = SPDFactor(a[order][:, order], "superlu", perm=order, permuted=True)
+    np.testing.assert_allclose(again.solve(b), x, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(SPDFactor(a, "superlu", perm=order).solve(b), x, rtol=1e-10)
+    nnz = first._factor.L.nnz + first._factor.U.nnz
+    assert again._factor.L.nnz + again._factor.U.nnz == nnz
+    assert again.order is not None and np.array_equal(again.order, order)
+    with pytest.raises(ParameterError, match="permuted=True needs the permutation"):
+        SPDFactor(a, "superlu", permuted=True)
+
+
+def test_newton_gathers_its_free_block_once_per_pattern(cell):
+    """The free-DOF block map is built once and, after the first factorisation, reordered.
+
+    Every later step gathers the Hessian in that order (no slicing, no
+    re-ordering); the matrix it factorises is exactly the free block of the
+    calculator's Hessian, permuted.
+    """
+    import scipy.sparse as sp
+
+    atoms = cellase.relaxation.prepare(cell, 0.0)
+    atoms.calc = NetworkCalculator()
+    opt = Newton(atoms, norm="l2", solver="superlu", localize=False)
+    opt.run(fmax=1e-9, steps=3)
+    block = opt._block_cache
+    assert block.order is not None  # reordered after the first factorisation
+    opt.run(fmax=1e-9, steps=3)
+    assert opt._block_cache is block  # the same map for every step of the pattern
+    a, order = opt._shifted_hessian(True)
+    free = opt._free
+    h = NetworkCalculator().get_hessian(atoms, modified=True)[free][:, free].tocsc()
+    h = h + opt.shift * np.mean(np.abs(h.diagonal())) * sp.identity(len(free))
+    assert order is block.order
+    assert abs(a - h.tocsr()[order][:, order]).max() <= 1e-14 * abs(h).max()
+
+
+def test_a_stalled_local_step_is_followed_by_a_global_one(cell, monkeypatch):
+    """A local-refinement step that leaves more than LOCAL_MIN_REDUCTION of ‖f‖: global next."""
+    from cellase import optimize
+
+    atoms = cellase.relaxation.prepare(cell, 0.0)
+    atoms.calc = NetworkCalculator()
+    atoms.set_constraint(FixAtoms(mask=atoms.arrays["fa"]))
+    opt = Newton(atoms, norm="l2")
+    kinds = []
+    real_direction = Newton._newton_direction
+
+    def no_progress(self, pos0, f, patch):  # a local step that moves nothing
+        kinds.append("local")
+        self.n_local_steps += 1
+
+    def direction(self, f):
+        kinds.append("global")
+        return real_direction(self, f)
+
+    monkeypatch.setattr(Newton, "_local_step", no_progress)
+    monkeypatch.setattr(Newton, "_newton_direction", direction)
+    monkeypatch.setattr(optimize, "LOCAL_MIN_REDUCTION", 0.5)
+    monkeypatch.setattr(Newton, "_local_patches", lambda self, f: np.zeros(len(atoms), int))
+    opt.run(fmax=1e-9, steps=4)
+    assert kinds == ["local", "global", "local", "global"]
+
+
 def test_printed_convention_changes_forces(cell):
     fs = cellase.relax(cell, fmax=1e-6)
     pr = cellase.relax(cell, fmax=1e-6, convention="printed")
