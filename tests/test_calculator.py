@@ -173,3 +173,26 @@ def test_newton_rejects_unsupported_constraint():
     atoms.set_constraint(FixBondLength(0, 1))
     with pytest.raises(NotImplementedError, match="FixBondLength"):
         Newton(atoms)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_a_non_finite_position_is_named_and_huge_finite_ones_pass(bad):
+    """check_positions names the first bad atom; finite positions whose sum overflows pass."""
+    from cellase.calculators.network import check_positions
+    from cellase.errors import GeometryError
+
+    pos = np.zeros((5, 3))
+    pos[3, 1] = bad
+    with pytest.raises(GeometryError, match=r"atom 3 has a non-finite position .* 1 atom\(s\)"):
+        check_positions(pos)
+    check_positions(np.full((5, 3), 1e308))  # sum is inf, every entry finite
+
+
+def test_a_zero_length_bond_is_refused():
+    from cellase.errors import TopologyError
+
+    atoms = Atoms(positions=[[0, 0, 0], [1.0, 0, 0], [1.0, 0, 0]])
+    topology.set_bonds(atoms, [0, 1], [1, 2], "cortex", r0=[1.0, 1.0], k_t=10.0, k_c=1.0)
+    atoms.calc = NetworkCalculator()
+    with pytest.raises(TopologyError, match=r"bond 1 \(atoms 1-2\) has zero length"):
+        atoms.get_potential_energy()

@@ -23,6 +23,9 @@ __all__ = [
 
 def check_positions(positions: NDArray) -> None:
     """Raise GeometryError if any position is NaN or infinite (names the first atom)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        if np.isfinite(np.sum(positions)):  # the common case in one pass (overflow: see below)
+            return
     bad = ~np.isfinite(positions).all(axis=1)
     if np.any(bad):
         k = int(np.flatnonzero(bad)[0])
@@ -192,9 +195,10 @@ class NetworkCalculator(BondNetworkCalculator):
     def _law_args(self, atoms: Atoms, positions: NDArray):
         check_positions(positions)
         b = self.bonds(atoms)
-        d = positions[b.j, :2] - positions[b.i, :2]
-        zero = ~np.any(d != 0.0, axis=1)
-        if np.any(zero):
+        xy = np.ascontiguousarray(positions[:, :2])  # (row gathers of it are 5× faster)
+        d = xy[b.j] - xy[b.i]
+        zero = (d[:, 0] == 0.0) & (d[:, 1] == 0.0)
+        if zero.any():
             k = int(np.flatnonzero(zero)[0])
             raise TopologyError(
                 f"bond {k} (atoms {b.i[k]}-{b.j[k]}) has zero length: its direction, force "
