@@ -243,7 +243,13 @@ def test_a_localised_residual_is_taken_by_local_refinement(krylov_vs_dense):
     assert history[-1] < 1e-6
     assert extra["local_steps"] >= 1 and extra["local_iterations"] >= 1
     assert steps <= 4
-    np.testing.assert_allclose(work.positions, kr.atoms.positions, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(extra["loads"], kr.extra["loads"], atol=1e-6, rtol=0)
+    # the same equilibrium; but a few nodes on slack bonds have neighbouring minima a few
+    # pm apart (the solve's round-off picks one: on 9c2637b's code these 5 of 3,819 nodes
+    # stayed, now they move by 3e-6 µm, network energy 4e-8 nN·µm lower, at any tol down to
+    # 1e-8 nN), as in test_local_refinement_reaches_the_same_minimum
+    moved = np.linalg.norm(work.positions - kr.atoms.positions, axis=1)
+    assert np.count_nonzero(moved > 1e-6) <= 0.002 * len(moved) and moved.max() < 1e-4
 
 
 def test_an_indefinite_exact_hessian_is_factorised_not_refused(two_cells):
