@@ -147,6 +147,26 @@ def test_newton_honours_fixatoms_on_a_random_network():
     assert np.all(atoms.positions[:, 2] == 0.0)
 
 
+def test_newton_holds_single_coordinates_with_fixcartesian():
+    """Held x of some nodes, held nodes elsewhere: an odd free-DOF set, gathered in order."""
+    from ase.constraints import FixCartesian
+
+    atoms = delaunay_network(seed=5, n=250, size=35.0, activation=0.9, hold_every=7)
+    held_x = np.array([k for k in range(3, 250, 11) if k % 7])  # (every 7th is held whole)
+    atoms.set_constraint([*atoms.constraints, FixCartesian(held_x, [1, 0, 0])])
+    atoms.calc = NetworkCalculator()
+    before = atoms.positions[held_x, 0].copy()
+    opt = Newton(atoms, norm="l2", solver="superlu")
+    assert not opt.localize  # single coordinates: no local refinement
+    assert opt.run(fmax=1e-10, steps=200)
+    assert opt._block_cache.order is not None and opt.n_factorizations >= 2
+    np.testing.assert_array_equal(atoms.positions[held_x, 0], before)
+    f = atoms.get_forces()  # constrained: zero on the held coordinates
+    assert np.linalg.norm(f[:, :2]) < 1e-10 and np.all(f[held_x, 0] == 0.0)
+    free_y = atoms.get_forces(apply_constraint=False)[held_x, 1]
+    assert np.abs(free_y).max() < 1e-10  # their y is free and relaxed
+
+
 def test_newton_solver_names_and_local_refinement_protocol(cell):
     """Newton's backend vocabulary (cellase.linalg) and the duck-typed local refinement."""
     from ase.calculators.mixing import SumCalculator
