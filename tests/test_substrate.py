@@ -626,3 +626,31 @@ def test_coupled_cell_and_substrate(small_cell, E):
         )
     else:
         assert np.abs(u).max() > 0.1  # a 7 kPa gel gives way by a fraction of a µm
+
+
+def test_layer_compliance_adds_the_patch_averaged_correction_to_the_half_space():
+    """C_layer − C_half-space is Σ_pq w_p w_q ΔG(x_ip − x_jq) over the patches' rules.
+
+    70 FAs, so the row bands of the assembly (64 FAs, evaluated from the
+    diagonal on and mirrored) end inside the matrix; a 10 µm layer, so that
+    ΔG varies across the 60 µm spread of the FAs.
+    """
+    from cellase.substrate.layer_kernel import layer_correction
+    from cellase.substrate.patches import patch_points
+
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(0.0, 60.0, (70, 2))
+    ang = rng.uniform(0.0, np.pi, 70)
+    layer = Layer(thickness=10.0)
+    half = HalfSpace(E=layer.E, nu=layer.nu)
+    diff = (
+        layer.bind(pos, orientations=ang).compliance()
+        - half.bind(pos, orientations=ang).compliance()
+    )
+    a, b = layer.semi_axes
+    pts, w = patch_points(pos, ang, a, b, "moment4")
+    dx = pts[:, :, None, None, :] - pts[None, None, :, :, :]  # (i, p, j, q, 2)
+    dg = layer_correction(dx, layer.mu, layer.nu, layer.thickness)
+    ref = np.einsum("p,q,ipjqkl->ikjl", w, w, dg).reshape(140, 140)
+    ref = 0.5 * (ref + ref.T)
+    np.testing.assert_allclose(diff, ref, rtol=0, atol=1e-12 * np.abs(ref).max())

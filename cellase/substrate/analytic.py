@@ -212,16 +212,21 @@ class _GreenModel(SubstrateModel):
         g[iu, ju] = blocks
         g[ju, iu] = blocks.transpose(0, 2, 1)
         if self._has_smooth:  # layer: + ΔG averaged over both patches
+            # ΔG is even in the offset and a symmetric tensor, so block (j, i) is block (i, j):
+            # each row band is evaluated from its diagonal on and mirrored below it
             pts, w = patch_points(pos, ang, a, b, "moment4")
+            q = len(w)
             flat = pts.reshape(-1, 2)
             ww = np.outer(np.ones(n), w).ravel()
             for s in range(0, n, 64):
-                rows = flat[s * len(w) : (s + 64) * len(w)]
-                dg = self._smooth(rows[:, None, :] - flat[None, :, :])  # (R, n q, 2, 2)
-                dg = dg * ww[None, :, None, None]
-                dg = dg.reshape(-1, len(w), n, len(w), 2, 2).sum(axis=3)
-                dg = np.einsum("q,rqnij->rnij", w, dg)
-                g[s : s + 64] += dg
+                e = min(s + 64, n)
+                rows = flat[s * q : e * q]
+                dg = self._smooth(rows[:, None, :] - flat[None, s * q :, :])  # (R, (n-s) q, 2, 2)
+                dg = dg * ww[None, s * q :, None, None]
+                dg = dg.reshape(e - s, q, n - s, q, 2, 2).sum(axis=3)
+                dg = np.einsum("q,rqnij->rnij", w, dg)  # (e - s, n - s, 2, 2)
+                g[s:e, s:] += dg
+                g[e:, s:e] += dg[:, e - s :].transpose(1, 0, 3, 2)
         return g.transpose(0, 2, 1, 3).reshape(2 * n, 2 * n)
 
     def _field(self, pts: NDArray, pos: NDArray, ang: NDArray, loads: NDArray) -> NDArray:
