@@ -303,12 +303,13 @@ class SPDFactor:
     ):
         self.backend = resolve_backend(backend)
         self._perm = None
-        self.order = None
         if self.backend == "amg":
             raise ParameterError(
                 "SPDFactor is a direct factorisation; backend 'amg' is iterative: use "
                 "factorize(a, 'amg') (an AMGSolver)"
             )
+        if permuted and perm is None:
+            raise ParameterError("permuted=True needs the permutation perm that was applied")
         a = sp.csc_matrix(a)
         if self.backend == "cholmod":
             if permuted:  # CHOLMOD orders A[perm][:, perm] by itself; solves permute
@@ -323,8 +324,6 @@ class SPDFactor:
                 raise NotPositiveDefiniteError(str(exc)) from None
             return
         spec = "MMD_AT_PLUS_A"
-        if permuted and perm is None:
-            raise ParameterError("permuted=True needs the permutation perm that was applied")
         if perm is not None:  # a given fill-reducing order (cellase.ordering), used as is
             self._perm = np.asarray(perm, dtype=np.int64)
             if not permuted:
@@ -339,14 +338,22 @@ class SPDFactor:
             )
         except RuntimeError as exc:  # "Factor is exactly singular"
             raise NotPositiveDefiniteError(f"SuperLU: {exc}") from None
-        # perm_c[k] is the position of column k in the factor: the order is its inverse
-        self.order = self._perm if self._perm is not None else np.argsort(self._factor.perm_c)
         if check_pd:
             if not np.array_equal(self._factor.perm_r, self._factor.perm_c):  # a zero pivot
                 raise NotPositiveDefiniteError("SuperLU pivoted off the diagonal: A is singular")
             negative = int(np.count_nonzero(self._factor.U.diagonal() <= 0.0))
             if negative:
                 raise NotPositiveDefiniteError(f"{negative} pivots of the matrix are <= 0")
+
+    @property
+    def order(self) -> NDArray | None:
+        """SuperLU's elimination order (class docstring); None for CHOLMOD."""
+        if self.backend == "cholmod":
+            return None
+        if self._perm is not None:
+            return self._perm
+        # perm_c[k] is the position of column k in the factor: the order is its inverse
+        return np.argsort(self._factor.perm_c)
 
     def solve(self, b: NDArray) -> NDArray:
         """The solution x of ``A x = b``; b of shape (n,) or (n, k)."""

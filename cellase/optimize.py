@@ -322,10 +322,8 @@ class _FreeBlock:
 
     def fits(self, h: sp.csr_matrix) -> bool:
         """Whether *h* has the pattern this map was built for."""
-        indices, indptr = self.pattern
+        indices, indptr = self.pattern  # by value: SciPy's csr_matrix() makes new views
         return (
-            h.indptr is indptr and h.indices is indices
-        ) or (  # SciPy does not keep the arrays' identity through csr_matrix()
             len(h.indices) == len(indices)
             and np.array_equal(h.indptr, indptr)
             and np.array_equal(h.indices, indices)
@@ -615,12 +613,13 @@ class Newton(Optimizer):
         if free.size == 0:
             return
         before, self._local_from = self._local_from, None
-        stalled = before is not None and float(np.linalg.norm(f0)) > LOCAL_MIN_REDUCTION * before
+        f0_norm = float(np.linalg.norm(f0))
+        stalled = before is not None and f0_norm > LOCAL_MIN_REDUCTION * before
         if self.localize and getattr(self, "fmax", None) is not None and not stalled:
             patch = self._local_patches(f0)
             if patch is not None:
                 self._local_step(pos0, f0, patch)
-                self._local_from = float(np.linalg.norm(f0))
+                self._local_from = f0_norm
                 return
         p = self._newton_direction(f0)
         disp = np.zeros(2 * len(atoms))
