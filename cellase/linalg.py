@@ -6,14 +6,27 @@ tangent of the coupling (:mod:`cellase.coupling`) and the finite-element
 block (:mod:`cellase.substrate.fem`). One vocabulary of backends:
 
 ``"auto"``
-    CHOLMOD when scikit-sparse is importable, else SuperLU (resolved once,
-    by :func:`resolve_backend`).
+    CHOLMOD when scikit-sparse is importable, else QDLDL (SuperLU for
+    systems below :data:`QDLDL_MIN_SIZE` unknowns), else SuperLU (resolved
+    once, by :func:`resolve_backend`).
 ``"cholmod"``
     scikit-sparse's CHOLMOD Cholesky factorisation; it finds a matrix that
     is not positive definite while factorising it (the supernodal LLᵀ fails
     on any indefinite matrix; the simplicial LDLᵀ, which CHOLMOD's ``"auto"``
     mode may choose, need not: ``cholmod_mode="supernodal"`` where that
     matters).
+``"qdldl"``
+    The QDLDL package's sparse LDLᵀ factorisation (an approximate minimum
+    degree ordering, no pivoting), a dependency of cellase. Without
+    pivoting, ``A = L D Lᵀ`` exists exactly when every leading principal
+    minor of the ordered matrix is nonzero, and by Sylvester's law of
+    inertia A is positive definite iff all of D is positive: the check
+    costs reading D. Given a :class:`SymbolicCache`, the ordering and
+    elimination tree are kept per sparsity pattern and only the numeric
+    factorisation is redone (a cell's Newton Hessian, 5,274 DOFs: 1.9 ms,
+    against 8.4 ms for SuperLU in a remembered order and 12 ms with its
+    ordering; its solves are ~5× faster than SuperLU's too;
+    ``benchmarks/README.md``).
 ``"superlu"`` (alias ``"splu"``)
     SciPy's SuperLU with a symmetric ordering (minimum degree on Aᵀ + A) and
     diagonal pivoting (``diag_pivot_thresh = 0``), so that ``P A Pᵀ = L U``
@@ -56,8 +69,6 @@ Examples
 
 from __future__ import annotations
 
-import math
-import time
 from typing import Any
 
 import numpy as np
@@ -65,6 +76,15 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numpy.typing import NDArray
 
+from .amg import (
+    AMG_COUNTERS,
+    AMG_RTOL,
+    HAVE_PYAMG,
+    AMGSolver,
+    clear_amg_cache,
+    require_pyamg,
+    reset_amg_counters,
+)
 from .errors import NotPositiveDefiniteError, ParameterError
 
 __all__ = [
@@ -75,6 +95,8 @@ __all__ = [
     "AMG_RTOL",
     "HAVE_CHOLMOD",
     "HAVE_PYAMG",
+    "HAVE_QDLDL",
+    "QDLDL_MIN_SIZE",
     "NotPositiveDefiniteError",
     "SPDFactor",
     "SymbolicCache",
@@ -93,19 +115,26 @@ except ImportError:  # pragma: no cover - depends on the environment
     _CholmodNotPD = None
     _cholmod_analyze = _cholmod_cholesky = None
 
-try:  # optional: the iterative backend
-    import pyamg as _pyamg
+try:  # a dependency; kept optional so that cellase still imports without it
+    import qdldl as _qdldl
 except ImportError:  # pragma: no cover - depends on the environment
-    _pyamg = None
+    _qdldl = None
 
 #: Backend names accepted by :func:`factorize` (besides the aliases).
-BACKENDS = ("auto", "cholmod", "superlu", "amg")
+BACKENDS = ("auto", "cholmod", "qdldl", "superlu", "amg")
 #: Other spellings accepted for a backend (kept for existing user code).
 BACKEND_ALIASES = {"splu": "superlu"}
 #: True when scikit-sparse's CHOLMOD is importable (what ``"auto"`` picks then).
 HAVE_CHOLMOD: bool = _cholmod_cholesky is not None
-#: True when pyamg is importable (needed by the ``"amg"`` backend).
-HAVE_PYAMG: bool = _pyamg is not None
+#: True when the qdldl package is importable (what ``"auto"`` picks without CHOLMOD).
+HAVE_QDLDL: bool = _qdldl is not None
+
+#: ``"auto"`` factorises systems of fewer unknowns with SuperLU when it would
+#: otherwise use QDLDL: QDLDL's set-up costs ~0.3 ms whatever the size, more
+#: than SuperLU's whole factorisation of the small patches of Newton's local
+#: refinement (84 DOFs: 0.32 against 0.08 ms; 554 DOFs: 0.70 against 0.83 ms;
+#: ``benchmarks/README.md``).
+QDLDL_MIN_SIZE = 400
 
 
 def check_backend(name: str, what: str = "solver") -> str:
@@ -137,17 +166,20 @@ def check_backend(name: str, what: str = "solver") -> str:
     canonical = BACKEND_ALIASES.get(name, name) if isinstance(name, str) else name
     if canonical not in BACKENDS:
         raise ParameterError(
-            f"{what} = {name!r} is not known; valid: 'auto', 'cholmod', 'superlu', 'amg' "
+            f"{what} = {name!r} is not known; valid: 'auto', 'cholmod', 'qdldl', 'superlu', 'amg' "
             "(or 'splu', an alias of 'superlu')"
         )
     return canonical
 
 
 def resolve_backend(name: str = "auto", what: str = "solver") -> str:
-    """The backend that *name* selects here: ``"cholmod"``, ``"superlu"`` or ``"amg"``.
+    """The backend *name* selects here: ``"cholmod"``, ``"qdldl"``, ``"superlu"`` or ``"amg"``.
 
-    ``"auto"`` is CHOLMOD when scikit-sparse is importable, else SuperLU
-    (never the iterative ``"amg"``, which is only used when asked for).
+    ``"auto"`` is CHOLMOD when scikit-sparse is importable, else QDLDL when
+    qdldl is, else SuperLU (never the iterative ``"amg"``, which is only used
+    when asked for). A factorisation asked for with ``"auto"`` that resolves
+    to QDLDL uses SuperLU on systems below :data:`QDLDL_MIN_SIZE` unknowns
+    (:class:`SPDFactor`).
 
     Parameters
     ----------
@@ -163,39 +195,88 @@ def resolve_backend(name: str = "auto", what: str = "solver") -> str:
     Raises
     ------
     cellase.errors.ParameterError
-        An unknown name, ``"cholmod"`` without scikit-sparse or ``"amg"``
-        without pyamg.
+        An unknown name, ``"cholmod"`` without scikit-sparse, ``"qdldl"``
+        without qdldl or ``"amg"`` without pyamg.
 
     Examples
     --------
     >>> resolve_backend("splu")
     'superlu'
-    >>> resolve_backend("auto") == ("cholmod" if HAVE_CHOLMOD else "superlu")
+    >>> resolve_backend("auto") == _auto_backend()
     True
     """
     canonical = check_backend(name, what)
     if canonical == "auto":
-        return "cholmod" if HAVE_CHOLMOD else "superlu"
+        return _auto_backend()
     if canonical == "cholmod" and not HAVE_CHOLMOD:
         raise ParameterError(
             f"{what} = {name!r} needs scikit-sparse, which is not importable; "
             "valid here: 'auto', 'superlu'"
         )
-    if canonical == "amg" and not HAVE_PYAMG:
+    if canonical == "qdldl" and not HAVE_QDLDL:
         raise ParameterError(
-            f"{what} = {name!r} needs pyamg, which is not importable (pip install pyamg); "
+            f"{what} = {name!r} needs qdldl, which is not importable (pip install qdldl); "
             "valid here: 'auto', 'superlu'"
         )
+    if canonical == "amg":
+        require_pyamg(name, what)
     return canonical
 
 
+def _auto_backend() -> str:
+    """What ``"auto"`` is here (module docstring)."""
+    if HAVE_CHOLMOD:
+        return "cholmod"
+    return "qdldl" if HAVE_QDLDL else "superlu"
+
+
+class _LDLPattern:
+    """One sparsity pattern of QDLDL factorisations: its upper triangle and its solver.
+
+    The solver (QDLDL's ordering, elimination tree and the numeric factor)
+    is refactorised in place by each new matrix of the pattern; it holds the
+    factor of its :attr:`owner`'s matrix. A factor whose matrix was replaced
+    since refactorises a copy of its own on its next solve (:class:`SPDFactor`).
+    """
+
+    def __init__(self, a: sp.csc_matrix):
+        n = a.shape[0]
+        self.pattern = (a.indptr.copy(), a.indices.copy())
+        cols = np.repeat(np.arange(n, dtype=a.indices.dtype), np.diff(a.indptr))
+        self.take = np.flatnonzero(a.indices <= cols)  # entries of the upper triangle
+        self.indices = a.indices[self.take]
+        self.indptr = np.zeros(n + 1, dtype=a.indptr.dtype)
+        np.cumsum(np.bincount(cols[self.take], minlength=n), out=self.indptr[1:])
+        self.solver: Any = None
+        self.owner: SPDFactor | None = None
+
+    def fits(self, a: sp.csc_matrix) -> bool:
+        """Whether *a* (sorted indices) has this pattern."""
+        indptr, indices = self.pattern
+        return np.array_equal(a.indptr, indptr) and np.array_equal(a.indices, indices)
+
+    def upper(self, a: sp.csc_matrix) -> sp.csc_matrix:
+        """The upper triangle of *a* (this pattern, sorted indices), as QDLDL takes it."""
+        return sp.csc_matrix((a.data[self.take], self.indices, self.indptr), shape=a.shape)
+
+
 class SymbolicCache:
-    """CHOLMOD's symbolic analyses, kept per sparsity pattern and reused.
+    """Symbolic factorisations kept per sparsity pattern and reused (CHOLMOD and QDLDL).
 
     The symbolic analysis (fill-reducing ordering, elimination tree) costs
-    about a quarter of a factorisation of a FE tangent; a Newton iteration
-    factorises the same pattern every step. Only the ``size`` most recently
-    added patterns are kept (the oldest is dropped). SuperLU ignores the cache.
+    about a quarter of a CHOLMOD factorisation of a FE tangent and three
+    quarters of a QDLDL factorisation of a cell's Newton Hessian; a Newton
+    iteration factorises the same pattern every step. Only the ``size`` most
+    recently added patterns are kept (the oldest is dropped). SuperLU ignores
+    the cache.
+
+    QDLDL keeps its symbolic analysis inside its numeric factor, so the cache
+    holds one factor per pattern, refactorised by the next matrix of that
+    pattern: a factor still in use after that stays correct (it refactorises
+    a copy of its own matrix on its next solve, at the cost of a
+    factorisation with its analysis), but the cache pays only for callers
+    that are done with a factor when they factorise the next matrix of its
+    pattern, as Newton's steps are.
 
     Parameters
     ----------
@@ -216,17 +297,31 @@ class SymbolicCache:
     def __len__(self) -> int:
         return len(self._analyses)
 
+    def _entry(self, key: tuple, make) -> Any:
+        if key not in self._analyses:
+            if len(self._analyses) >= self.size:
+                self._analyses.pop(next(iter(self._analyses)))
+            self._analyses[key] = make()
+        return self._analyses[key]
+
+    @staticmethod
+    def _key(what: str, a: sp.csc_matrix) -> tuple:
+        return (what, a.shape, a.nnz, hash(a.indptr.tobytes()), hash(a.indices.tobytes()))
+
     def analysis(self, a: sp.csc_matrix, mode: str = "auto") -> Any:
         """CHOLMOD's symbolic analysis of *a*'s pattern (analysed on first use).
 
         *a* must have sorted indices (one canonical pattern per structure).
         """
-        key = (mode, a.shape, a.nnz, hash(a.indptr.tobytes()), hash(a.indices.tobytes()))
-        if key not in self._analyses:
-            if len(self._analyses) >= self.size:
-                self._analyses.pop(next(iter(self._analyses)))
-            self._analyses[key] = _cholmod_analyze(a, mode=mode)
-        return self._analyses[key]
+        return self._entry(self._key(mode, a), lambda: _cholmod_analyze(a, mode=mode))
+
+    def ldl_pattern(self, a: sp.csc_matrix) -> _LDLPattern:
+        """The QDLDL pattern entry of *a* (sorted indices); created on first use."""
+        key = self._key("qdldl", a)
+        entry = self._entry(key, lambda: _LDLPattern(a))
+        if not entry.fits(a):  # a hash collision: the new pattern replaces it
+            entry = self._analyses[key] = _LDLPattern(a)
+        return entry
 
 
 class SPDFactor:
@@ -236,14 +331,19 @@ class SPDFactor:
     ----------
     a : scipy.sparse matrix, shape (n, n)
         The matrix (converted to CSC).
-    backend : {"auto", "cholmod", "superlu"}
-        Backend (``"splu"`` = ``"superlu"``); module docstring.
+    backend : {"auto", "cholmod", "qdldl", "superlu"}
+        Backend (``"splu"`` = ``"superlu"``); module docstring. ``"auto"``
+        that resolves to QDLDL factorises systems below
+        :data:`QDLDL_MIN_SIZE` unknowns with SuperLU.
     check_pd : bool
-        SuperLU: test the pivots' signs (inertia) and refuse a matrix that is
-        not positive definite (default). False skips the test (a copy of U)
-        for matrices positive definite by construction. CHOLMOD always tests.
+        SuperLU and QDLDL: test the pivots' signs (inertia) and refuse a
+        matrix that is not positive definite (default). False skips the test
+        (SuperLU: a copy of U) for matrices positive definite by
+        construction. CHOLMOD always tests.
     symbolic : SymbolicCache, optional
-        CHOLMOD: reuse the symbolic analysis of *a*'s pattern from this cache.
+        CHOLMOD and QDLDL: reuse the symbolic analysis of *a*'s pattern from
+        this cache (QDLDL: refactorise the cache's factor of the pattern;
+        :class:`SymbolicCache`).
     cholmod_mode : {"auto", "supernodal", "simplicial"}
         CHOLMOD's factorisation mode (default ``"auto"``: CHOLMOD chooses).
         ``"supernodal"`` (LLᵀ) is certain to refuse an indefinite matrix.
@@ -252,7 +352,7 @@ class SPDFactor:
         ``A[perm][:, perm]`` in (e.g. :func:`cellase.ordering.nested_dissection`,
         or the :attr:`order` of an earlier factorisation of the same pattern)
         instead of SuperLU's minimum degree; solves are permuted back.
-        CHOLMOD orders by itself and ignores it.
+        CHOLMOD and QDLDL order by themselves and ignore it.
     permuted : bool
         With *perm*: *a* is ``A[perm][:, perm]`` already (a caller that
         assembles the permuted matrix directly saves the permutation of every
@@ -262,13 +362,14 @@ class SPDFactor:
     Attributes
     ----------
     backend : str
-        ``"cholmod"`` or ``"superlu"``: the backend used.
+        ``"cholmod"``, ``"qdldl"`` or ``"superlu"``: the backend used.
     order : ndarray of int or None
         SuperLU: the elimination order of A's rows and columns (*perm* when
         given, else that of SuperLU's minimum-degree ordering), to pass as
         *perm* to later factorisations of matrices with the same pattern —
         the ordering is most of the cost of a small factorisation (a cell's
-        Newton Hessian: 17 ms with it, 10 ms without). None for CHOLMOD.
+        Newton Hessian: 17 ms with it, 10 ms without). None for CHOLMOD and
+        QDLDL (they keep their orderings in a :class:`SymbolicCache`).
 
     Raises
     ------
@@ -303,6 +404,12 @@ class SPDFactor:
     ):
         self.backend = resolve_backend(backend)
         self._perm = None
+        if (
+            self.backend == "qdldl"
+            and a.shape[0] < QDLDL_MIN_SIZE
+            and check_backend(backend) == "auto"
+        ):
+            self.backend = "superlu"
         if self.backend == "amg":
             raise ParameterError(
                 "SPDFactor is a direct factorisation; backend 'amg' is iterative: use "
@@ -311,9 +418,13 @@ class SPDFactor:
         if permuted and perm is None:
             raise ParameterError("permuted=True needs the permutation perm that was applied")
         a = sp.csc_matrix(a)
+        if permuted and self.backend in ("cholmod", "qdldl"):
+            # they order A[perm][:, perm] by themselves; solves permute
+            self._perm = np.asarray(perm, dtype=np.int64)
+        if self.backend == "qdldl":
+            self._factor_ldl(a, symbolic, check_pd)
+            return
         if self.backend == "cholmod":
-            if permuted:  # CHOLMOD orders A[perm][:, perm] by itself; solves permute
-                self._perm = np.asarray(perm, dtype=np.int64)
             try:
                 if symbolic is None:
                     self._factor = _cholmod_cholesky(a, mode=cholmod_mode)
@@ -345,10 +456,44 @@ class SPDFactor:
             if negative:
                 raise NotPositiveDefiniteError(f"{negative} pivots of the matrix are <= 0")
 
+    def _factor_ldl(self, a: sp.csc_matrix, symbolic: SymbolicCache | None, check_pd: bool):
+        """QDLDL's ``L D Lᵀ`` of *a*, on the cache's factor of its pattern where given."""
+        a = a.sorted_indices() if not a.has_sorted_indices else a
+        pattern = _LDLPattern(a) if symbolic is None else symbolic.ldl_pattern(a)
+        self._upper = pattern.upper(a)
+        try:
+            if pattern.solver is None:
+                pattern.solver = _qdldl.Solver(self._upper, upper=True)
+            else:
+                pattern.solver.update(self._upper, upper=True)
+        except RuntimeError as exc:  # a zero pivot: "not quasi-definite"
+            pattern.solver = pattern.owner = None
+            raise NotPositiveDefiniteError(f"QDLDL: {exc} (a zero pivot: A is singular)") from None
+        pattern.owner = self
+        self._shared = pattern
+        self._factor = pattern.solver
+        if check_pd:
+            negative = int(np.count_nonzero(~(self._factor.factors()[1] > 0.0)))
+            if negative:
+                raise NotPositiveDefiniteError(f"{negative} pivots of the matrix are <= 0")
+
+    def _raw_solve(self):
+        """The backend's solve of ``A x = b`` in the factorised matrix's order."""
+        if self.backend == "cholmod":
+            return self._factor
+        if self.backend == "superlu":
+            return self._factor.solve
+        if self._shared is not None and self._shared.owner is not self:
+            # the cache's factor of this pattern now holds another matrix: a copy of its own
+            self._factor = _qdldl.Solver(self._upper, upper=True)
+            self._shared = None
+        solve = self._factor.solve
+        return lambda b: solve(b) if b.ndim == 1 else np.column_stack([solve(c) for c in b.T])
+
     @property
     def order(self) -> NDArray | None:
-        """SuperLU's elimination order (class docstring); None for CHOLMOD."""
-        if self.backend == "cholmod":
+        """SuperLU's elimination order (class docstring); None for CHOLMOD and QDLDL."""
+        if self.backend != "superlu":
             return None
         if self._perm is not None:
             return self._perm
@@ -357,11 +502,12 @@ class SPDFactor:
 
     def solve(self, b: NDArray) -> NDArray:
         """The solution x of ``A x = b``; b of shape (n,) or (n, k)."""
-        raw = self._factor if self.backend == "cholmod" else self._factor.solve
+        raw = self._raw_solve()
+        b = np.asarray(b, dtype=float)
         if self._perm is None:
             return raw(b)
-        x = np.empty_like(np.asarray(b, dtype=float))
-        x[self._perm] = raw(np.asarray(b, dtype=float)[self._perm])
+        x = np.empty_like(b)
+        x[self._perm] = raw(b[self._perm])
         return x
 
     __call__ = solve
@@ -382,362 +528,6 @@ class SPDFactor:
 #: The 203-cell comparison is re-measured in ``benchmarks/README.md``
 #: (``benchmarks/monolayer.py --cells 203 --solver superlu,amg``).
 AMG_MIN_SIZE = 2_500_000
-
-#: pyamg's smoothed aggregation as the ``"amg"`` backend builds it: 2 × 2
-#: blocks (one node's in-plane DOFs, when the size is even), prolongation
-#: smoothing weighted row by row (no spectral-radius estimate), no candidate
-#: improvement, and a dense pseudo-inverse on a coarsest level of at most
-#: 250 block rows. Measured on the first Newton Hessian of the
-#: 203-cell monolayer (666k DOFs, CPU seconds on the loaded 2-core machine;
-#: SuperLU factorises it in 4.4 s): set-up 1.29 s, CG to 1e-2 in 3 iterations
-#: (0.5 s), to 1e-6 in 191 (29.8 s); pyamg's default prolongation smoothing
-#: 1.71 s and 218 iterations to 1e-6; pyamg's candidate improvement 1.47 s
-#: and 163 iterations (3 to 1e-2) — possibly worth it, not yet measured on
-#: whole relaxations; a coarsest level of 1,000 blocks changed nothing. The smoothers are pyamg's
-#: defaults, written out because CG needs them: a symmetric block
-#: Gauss–Seidel sweep before and after the coarse correction (and R = Pᵀ)
-#: make the V-cycle a symmetric operator, positive definite when A is.
-AMG_OPTIONS: dict[str, Any] = {
-    "max_coarse": 250,
-    "smooth": ("jacobi", {"omega": 4.0 / 3.0, "weighting": "local"}),
-    "improve_candidates": None,
-    "presmoother": ("block_gauss_seidel", {"sweep": "symmetric"}),
-    "postsmoother": ("block_gauss_seidel", {"sweep": "symmetric"}),
-}
-
-#: A hierarchy's prolongations are reused this many times for later matrices
-#: of the same sparsity pattern (Newton's next Hessians) before a hierarchy
-#: is built afresh; only the Galerkin coarse operators ``Pᵀ A P`` and the
-#: smoothers are recomputed. With P of full column rank and A positive
-#: definite, ``Pᵀ A P`` is positive definite too, so the V-cycle stays a
-#: valid (symmetric positive-definite) preconditioner; only its quality can
-#: drift as A changes. Measured on two successive 203-cell Hessians: set-up
-#: 0.37 s instead of 1.29 s, CG iterations unchanged (3 to 1e-2, 191 to
-#: 1e-6). 0 turns reuse off.
-AMG_REUSE = 8
-
-#: Iteration cap of one CG solve of the ``"amg"`` backend (it then returns
-#: its last iterate, a descent direction; :attr:`AMGSolver.status` says so).
-AMG_MAXITER = 500
-
-#: Relative residual of an ``"amg"`` solve when :func:`factorize` is given no
-#: ``rtol`` (a near-exact solve; :class:`cellase.optimize.Newton` passes its
-#: inexact-Newton forcing term instead).
-AMG_RTOL = 1e-8
-
-#: Work counters of the ``"amg"`` backend since the process started (or since
-#: :func:`reset_amg_counters`): hierarchies built afresh (``setups``) and from
-#: reused prolongations (``reuses``), their seconds (``setup_s``), solves, CG
-#: iterations, matrices refused by the diagonal test (``refused``), solves
-#: that met negative curvature (``negative``), direct factorisations of
-#: systems below :data:`AMG_MIN_SIZE` (``direct``).
-AMG_COUNTERS: dict[str, float] = {}
-
-
-def reset_amg_counters() -> dict[str, float]:
-    """Zero :data:`AMG_COUNTERS` and return their previous values.
-
-    Examples
-    --------
-    >>> _ = reset_amg_counters()
-    >>> AMG_COUNTERS["solves"]
-    0
-    """
-    old = dict(AMG_COUNTERS)
-    AMG_COUNTERS.update(
-        setups=0, reuses=0, setup_s=0.0, solves=0, iterations=0, refused=0, negative=0, direct=0
-    )
-    return old
-
-
-reset_amg_counters()
-
-#: The prolongations kept for reuse (one sparsity pattern: the last one set up afresh).
-_REUSE: dict[str, Any] = {}
-
-
-def clear_amg_cache() -> None:
-    """Drop the prolongations the ``"amg"`` backend keeps for reuse (:data:`AMG_REUSE`).
-
-    Examples
-    --------
-    >>> clear_amg_cache()
-    """
-    _REUSE.clear()
-
-
-def _pattern_key(a: sp.bsr_matrix) -> tuple:
-    """One key per sparsity pattern (and block size) of a BSR matrix."""
-    return (
-        a.shape,
-        a.blocksize,
-        a.nnz,
-        hash(a.indptr.tobytes()),
-        hash(a.indices.tobytes()),
-    )
-
-
-def _hierarchy(a: sp.spmatrix) -> Any:
-    """A smoothed-aggregation hierarchy for *a*: fresh, or on the kept prolongations."""
-    from pyamg.multilevel import MultilevelSolver
-    from pyamg.relaxation.smoothing import change_smoothers
-
-    key = _pattern_key(a)
-    if _REUSE.get("key") == key and _REUSE["uses"] < AMG_REUSE:
-        _REUSE["uses"] += 1
-        AMG_COUNTERS["reuses"] += 1
-        levels = []
-        for p, r in _REUSE["prolongations"]:
-            level = MultilevelSolver.Level()
-            level.A, level.P, level.R = a, p, r
-            levels.append(level)
-            a = r @ a @ p  # the Galerkin coarse operator, as pyamg forms it
-        level = MultilevelSolver.Level()
-        level.A = a
-        ml = MultilevelSolver([*levels, level], coarse_solver="pinv")
-        change_smoothers(ml, AMG_OPTIONS["presmoother"], AMG_OPTIONS["postsmoother"])
-        return ml
-    AMG_COUNTERS["setups"] += 1
-    ml = _pyamg.smoothed_aggregation_solver(a, **AMG_OPTIONS)
-    _REUSE.clear()
-    if AMG_REUSE > 0:  # keep P and R only (not the operators: they are rebuilt)
-        _REUSE.update(key=key, uses=0, prolongations=[(lv.P, lv.R) for lv in ml.levels[:-1]])
-    return ml
-
-
-def _check_diagonal_blocks(a: sp.spmatrix, blocksize: int) -> None:
-    """Raise NotPositiveDefiniteError when a diagonal entry (or 2 × 2 block) is not PD.
-
-    Principal submatrices of a positive-definite matrix are positive
-    definite: a certain and cheap test, the one that catches a node whose
-    own bonds are compressed.
-    """
-    d = a.diagonal()
-    bad = int(np.count_nonzero(~(d > 0.0)))
-    if not bad and blocksize == 2:
-        xy = a.diagonal(1)[0::2]
-        bad = int(np.count_nonzero(~(d[0::2] * d[1::2] - xy * xy > 0.0)))
-    if bad:
-        AMG_COUNTERS["refused"] += 1
-        raise NotPositiveDefiniteError(
-            f"{bad} diagonal {'entries' if blocksize == 1 else '2 × 2 blocks'} of the matrix "
-            "are not positive definite"
-        )
-
-
-class AMGSolver:
-    """Conjugate gradients preconditioned by smoothed-aggregation AMG (the ``"amg"`` backend).
-
-    For symmetric positive-definite systems too large to factorise: the
-    Newton relaxation of monolayers of thousands of cells (millions of
-    DOFs; ``benchmarks/monolayer.py --cells``). The preconditioner is one
-    V-cycle of a pyamg smoothed-aggregation hierarchy (:data:`AMG_OPTIONS`),
-    built for the matrix or — for the next matrices of the same sparsity
-    pattern, up to :data:`AMG_REUSE` times — on the last hierarchy's
-    prolongations with fresh coarse operators. It is a fixed symmetric
-    positive-definite operator when A is positive definite, so CG applies;
-    each :meth:`solve` runs preconditioned CG from zero to the relative
-    residual ``rtol``.
-
-    Parameters
-    ----------
-    a : scipy.sparse matrix, shape (n, n)
-        Symmetric matrix (a CSC matrix is read as its transpose, the same
-        matrix, without a copy).
-    check_pd : bool
-        True (default): refuse a matrix found not positive definite, by
-        :class:`NotPositiveDefiniteError` — here when one of its diagonal
-        entries (2 × 2 diagonal blocks, with ``blocksize`` 2) is not
-        positive definite, and in :meth:`solve` when CG meets negative
-        curvature (``pᵀAp ≤ 0``) or an indefinite preconditioner
-        (``rᵀz ≤ 0``). That is no proof of positive definiteness: CG only
-        sees the Krylov space of the right-hand side, but on that space its
-        iterate is then a descent direction, all that Newton needs. False:
-        no test (A positive semi-definite by construction); a solve that
-        meets negative curvature returns its last iterate (truncated
-        Newton–CG), still a descent direction.
-    rtol : float, optional
-        Relative residual ``‖b − A x‖ / ‖b‖`` of every solve (default
-        :data:`AMG_RTOL`).
-    maxiter : int
-        Iteration cap of one solve (default :data:`AMG_MAXITER`); the last
-        iterate is returned when it is reached.
-    blocksize : int, optional
-        Block size of the aggregation and of the smoother (default 2 — one
-        network node's x and y — when n is even, else 1).
-
-    Attributes
-    ----------
-    backend : str
-        ``"amg"``.
-    iterations : int
-        CG iterations of the last solve.
-    residual : float
-        Relative residual ``‖b − A x‖ / ‖b‖`` of the last solve (CG's
-        recursively updated residual).
-    status : str
-        How the last solve ended: ``"converged"``, ``"maxiter"`` or
-        ``"negative curvature"``.
-
-    Raises
-    ------
-    NotPositiveDefiniteError
-        ``check_pd`` and the matrix found not positive definite (above).
-    cellase.errors.ParameterError
-        pyamg not installed; a bad rtol, maxiter or blocksize.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> import scipy.sparse as sp
-    >>> n = 400
-    >>> lap = sp.diags([-np.ones(n - 1), 2.0 * np.ones(n), -np.ones(n - 1)], [-1, 0, 1])
-    >>> amg = AMGSolver(lap.tocsr(), rtol=1e-10)
-    >>> b = np.ones(n)
-    >>> x = amg.solve(b)
-    >>> bool(np.linalg.norm(lap @ x - b) <= 1e-10 * np.linalg.norm(b)), amg.status
-    (True, 'converged')
-    """
-
-    backend = "amg"
-
-    def __init__(
-        self,
-        a: sp.spmatrix,
-        *,
-        check_pd: bool = True,
-        rtol: float | None = None,
-        maxiter: int = AMG_MAXITER,
-        blocksize: int | None = None,
-    ):
-        if _pyamg is None:  # pragma: no cover - depends on the environment
-            resolve_backend("amg")
-        rtol = AMG_RTOL if rtol is None else rtol
-        if not (isinstance(rtol, float | int) and 0.0 < rtol < 1.0):
-            raise ParameterError(f"rtol = {rtol!r} must be a number in (0, 1)")
-        if not (isinstance(maxiter, int | np.integer) and maxiter >= 1):
-            raise ParameterError(f"maxiter = {maxiter!r} must be an integer >= 1")
-        n = a.shape[0]
-        if a.ndim != 2 or a.shape[1] != n:
-            raise ParameterError(f"the matrix must be square, got shape {a.shape}")
-        if blocksize is None:
-            blocksize = 2 if n % 2 == 0 else 1
-        if not (isinstance(blocksize, int | np.integer) and blocksize >= 1 and n % blocksize == 0):
-            raise ParameterError(f"blocksize = {blocksize!r} must be an integer >= 1 dividing {n}")
-        # symmetric: CSC(A) is CSR(Aᵀ) = CSR(A), a view
-        a = a.T if sp.issparse(a) and a.format == "csc" else sp.csr_matrix(a)
-        self.check_pd = bool(check_pd)
-        self.rtol = float(rtol)
-        self.maxiter = int(maxiter)
-        self.iterations = 0
-        self.residual = math.nan
-        self.status = ""
-        if self.check_pd:
-            _check_diagonal_blocks(a, blocksize)
-        t0 = time.perf_counter()
-        a = a.tobsr(blocksize=(blocksize, blocksize))
-        self._ml = _hierarchy(a)
-        self._a = self._ml.levels[0].A
-        AMG_COUNTERS["setup_s"] += time.perf_counter() - t0
-
-    @property
-    def levels(self) -> int:
-        """Number of levels of the multigrid hierarchy."""
-        return len(self._ml.levels)
-
-    def _vcycle(self, b: NDArray, lvl: int = 0) -> NDArray:
-        """One V-cycle on ``A_lvl x = b`` from x = 0.
-
-        pyamg's own (``MultilevelSolver.aspreconditioner``) also computes the
-        residual norm before and after the cycle: two more fine-level
-        products per CG iteration.
-        """
-        levels = self._ml.levels
-        if lvl == len(levels) - 1:
-            return np.asarray(self._ml.coarse_solver(levels[lvl].A, b)).reshape(b.shape)
-        level = levels[lvl]
-        x = np.zeros_like(b)
-        level.presmoother(level.A, x, b)
-        coarse = self._vcycle(level.R @ (b - level.A @ x), lvl + 1)
-        x += level.P @ coarse
-        level.postsmoother(level.A, x, b)
-        return x
-
-    def _pcg(self, b: NDArray) -> tuple[NDArray, int, str, float]:
-        """Preconditioned CG from 0: (x, iterations, status, ‖r‖).
-
-        Stops at negative curvature or an indefinite preconditioner with the
-        last iterate (x = 0 is never returned for b ≠ 0: the preconditioned b,
-        or b itself, stand in). While ``rᵀz > 0`` and ``pᵀAp > 0`` hold, every
-        ``bᵀp_j = r_jᵀz_j > 0`` and every step length is positive, so
-        ``bᵀx > 0``: x is a descent direction of ``½ xᵀAx − bᵀx``.
-        """
-        a = self._a
-        x = np.zeros_like(b)
-        r = b.copy()
-        norm_r = float(np.linalg.norm(b))
-        target = self.rtol * norm_r
-        if not target > 0.0:
-            return x, 0, "converged", norm_r
-        z = self._vcycle(r)
-        rz = float(r @ z)
-        if not rz > 0.0:  # the preconditioner is not positive definite here
-            return r, 0, "negative curvature", norm_r  # b itself: a descent direction
-        p = z.copy()
-        for k in range(self.maxiter):
-            ap = a @ p
-            curvature = float(p @ ap)
-            if not curvature > 0.0:
-                if k == 0:
-                    return z, 0, "negative curvature", norm_r  # the preconditioned b
-                return x, k, "negative curvature", norm_r
-            alpha = rz / curvature
-            x += alpha * p
-            r -= alpha * ap
-            norm_r = float(np.linalg.norm(r))
-            if norm_r <= target:
-                return x, k + 1, "converged", norm_r
-            z = self._vcycle(r)
-            rz_new = float(r @ z)
-            if not rz_new > 0.0:
-                return x, k + 1, "negative curvature", norm_r
-            p *= rz_new / rz
-            p += z
-            rz = rz_new
-        return x, self.maxiter, "maxiter", norm_r
-
-    def solve(self, b: NDArray) -> NDArray:
-        """An (inexact) solution x of ``A x = b``; b of shape (n,) or (n, k).
-
-        Raises
-        ------
-        NotPositiveDefiniteError
-            ``check_pd`` and CG met negative curvature (or an indefinite
-            preconditioner); without ``check_pd`` the last iterate, a
-            descent direction, is returned and :attr:`status` says so.
-        """
-        b = np.asarray(b, dtype=np.float64)
-        if b.ndim == 2:
-            return np.column_stack([self.solve(col) for col in b.T])
-        x, k, status, norm_r = self._pcg(b)
-        norm_b = float(np.linalg.norm(b))
-        self.iterations, self.status = k, status
-        self.residual = norm_r / norm_b if norm_b > 0 else 0.0
-        AMG_COUNTERS["solves"] += 1
-        AMG_COUNTERS["iterations"] += k
-        if status == "negative curvature":
-            AMG_COUNTERS["negative"] += 1
-            if self.check_pd:
-                raise NotPositiveDefiniteError(
-                    f"CG met negative curvature in iteration {k + 1}: the matrix is not "
-                    "positive definite"
-                )
-        return x
-
-    __call__ = solve
-
-    def __repr__(self) -> str:
-        return f"AMGSolver(n={self._a.shape[0]}, levels={self.levels})"
 
 
 def factorize(

@@ -38,7 +38,13 @@ from ase.optimize.optimize import Optimizer
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import connected_components
 
-from .linalg import NotPositiveDefiniteError, factorize, resolve_backend
+from .linalg import (
+    NotPositiveDefiniteError,
+    SymbolicCache,
+    check_backend,
+    factorize,
+    resolve_backend,
+)
 from .topology import Bonds, fixed_dof_mask, set_bonds
 
 __all__ = [
@@ -387,15 +393,19 @@ class Newton(Optimizer):
     norm : {"max", "l2"}
         Convergence test of ``run(fmax)``: ASE's largest per-atom force
         (default) or the 2-norm of all free forces (LAMMPS' ``ftol``).
-    solver : {"auto", "cholmod", "superlu", "amg"}
+    solver : {"auto", "cholmod", "qdldl", "superlu", "amg"}
         Sparse solver (:mod:`cellase.linalg`; ``"splu"`` is accepted for
         ``"superlu"``); "auto" uses CHOLMOD where scikit-sparse is
-        installed, else SciPy's SuperLU. ``"amg"``: CG preconditioned by
+        installed, else QDLDL (SciPy's SuperLU on systems below
+        :data:`cellase.linalg.QDLDL_MIN_SIZE` unknowns, such as most
+        patches of the local refinement). The ordering and elimination tree
+        of each Hessian pattern are kept (:class:`cellase.linalg.SymbolicCache`)
+        and only the numeric factorisation is redone. ``"amg"``: CG preconditioned by
         algebraic multigrid on systems of at least
         :data:`cellase.linalg.AMG_MIN_SIZE` unknowns (monolayers of
         thousands of cells), solved to the forcing term
         (:data:`FORCING_RANGE`), direct below. Resolved once:
-        :attr:`solver` is ``"cholmod"``, ``"superlu"`` or ``"amg"``.
+        :attr:`solver` is ``"cholmod"``, ``"qdldl"``, ``"superlu"`` or ``"amg"``.
     localize : {"auto", True, False}
         Local refinement (default "auto": on where supported, i.e. with a
         calculator satisfying :class:`SupportsLocalRefinement`, such as
@@ -470,6 +480,9 @@ class Newton(Optimizer):
         self.modified = bool(modified)
         self.norm = norm
         self.solver = resolve_backend(solver)
+        # what factorize is asked for: "auto" stays "auto" (it picks SuperLU for small systems)
+        self._backend = "auto" if check_backend(solver) == "auto" else self.solver
+        self._symbolic = SymbolicCache()  # QDLDL's / CHOLMOD's analysis per Hessian pattern
         self.n_factorizations = 0
         self.n_evaluations = 0
         self.n_modified = 0
@@ -555,8 +568,9 @@ class Newton(Optimizer):
         a, order = self._shifted_hessian(modified)
         fac = factorize(
             a,
-            self.solver,
+            self._backend,
             check_pd=check_pd,
+            symbolic=self._symbolic,
             cholmod_mode=CHOLMOD_MODE,
             rtol=rtol,
             perm=order,
@@ -685,7 +699,7 @@ class Newton(Optimizer):
                 shift=self.shift,
                 modified=self.modified,
                 norm=self.norm,
-                solver=self.solver,
+                solver=self._backend,
                 localize=False,
             )
             opt.run(fmax=max(floor, 1e-2 * float(np.sqrt(r2[p]))), steps=LOCAL_STEPS)

@@ -121,19 +121,20 @@ def test_surface_displacement(single):
         single.surface_displacement([[0.0, 0.0]])
 
 
-def test_superlu_matches_cholmod():
-    pytest.importorskip("sksparse.cholmod")
+@pytest.mark.parametrize("other", ["cholmod", "qdldl"])
+def test_superlu_matches_the_other_backends(other):
+    pytest.importorskip("sksparse.cholmod" if other == "cholmod" else "qdldl")
     kw = dict(size=60.0, thickness=20.0, h=0.5, growth=2.0, mesh="tensor")
     a = FEBlock(solver="superlu", **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
-    b = FEBlock(solver="cholmod", **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
+    b = FEBlock(solver=other, **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
     assert np.allclose(a, b, rtol=1e-9)
 
 
-@pytest.mark.parametrize("backend", ["superlu", "cholmod"])
+@pytest.mark.parametrize("backend", ["superlu", "cholmod", "qdldl"])
 def test_spd_solver_detects_indefinite(backend):
-    """Both backends refuse a matrix that is not positive definite (Sylvester's inertia)."""
-    if backend == "cholmod":
-        pytest.importorskip("sksparse.cholmod")
+    """Every backend refuses a matrix that is not positive definite (Sylvester's inertia)."""
+    if backend != "superlu":
+        pytest.importorskip("sksparse.cholmod" if backend == "cholmod" else "qdldl")
     rng = np.random.default_rng(3)
     a = sp.random(200, 200, density=0.03, random_state=rng)
     a = (a + a.T).tocsc()
@@ -147,15 +148,17 @@ def test_spd_solver_detects_indefinite(backend):
     one_negative = (a - 0.5 * (lam[0] + lam[1]) * sp.identity(200)).tocsc()
     with pytest.raises(linalg.NotPositiveDefiniteError):
         linalg.factorize(one_negative, backend)
-    if backend == "superlu":  # the linear material skips the test (CHOLMOD always makes it)
-        linalg.factorize(indefinite, backend, check_pd=False)
+    if backend != "cholmod":  # the linear material skips the test (CHOLMOD always makes it)
+        x = linalg.factorize(indefinite, backend, check_pd=False).solve(np.ones(200))
+        assert np.allclose(indefinite @ x, 1.0)
 
 
 def test_spd_solver_vocabulary():
     """One backend vocabulary ("splu" kept as an alias), one error for a bad name."""
     spd = sp.csc_matrix(np.array([[4.0, 1.0], [1.0, 3.0]]))
     assert linalg.factorize(spd, "splu").backend == "superlu"
-    assert linalg.resolve_backend("auto") == ("cholmod" if linalg.HAVE_CHOLMOD else "superlu")
+    auto = "cholmod" if linalg.HAVE_CHOLMOD else "qdldl" if linalg.HAVE_QDLDL else "superlu"
+    assert linalg.resolve_backend("auto") == auto
     with pytest.raises(ParameterError, match=r"'lu' is not known; valid: 'auto', 'cholmod'"):
         linalg.factorize(spd, "lu")
     with pytest.raises(ParameterError, match="solver = 'lu' is not known"):

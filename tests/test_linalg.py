@@ -6,7 +6,7 @@ import scipy.sparse as sp
 from networks import SMALL, delaunay_network
 
 import cellase
-from cellase import linalg, optimize
+from cellase import amg, linalg, optimize
 from cellase.calculators import NetworkCalculator
 from cellase.errors import ParameterError
 from cellase.linalg import AMGSolver, NotPositiveDefiniteError, factorize
@@ -56,7 +56,7 @@ def _fresh_state():
 @pytest.fixture
 def multilevel(monkeypatch):
     """A coarsest level of at most 16 blocks, so that small test systems get several levels."""
-    monkeypatch.setitem(linalg.AMG_OPTIONS, "max_coarse", 16)
+    monkeypatch.setitem(amg.AMG_OPTIONS, "max_coarse", 16)
 
 
 def test_amg_solves_an_spd_system_to_the_tolerance():
@@ -106,7 +106,7 @@ def test_prolongations_are_reused_only_for_the_same_pattern(monkeypatch):
     other = a + sp.diags(np.ones(a.shape[0] - 3), 3) + sp.diags(np.ones(a.shape[0] - 3), -3)
     AMGSolver(other.tocsr())  # same size, another pattern: set up afresh
     assert linalg.AMG_COUNTERS["setups"] == 2
-    monkeypatch.setattr(linalg, "AMG_REUSE", 1)
+    monkeypatch.setattr(amg, "AMG_REUSE", 1)
     AMGSolver(other.tocsr())  # reuse 1 of 1
     AMGSolver(other.tocsr())  # used up: afresh
     assert linalg.AMG_COUNTERS["setups"] == 3 and linalg.AMG_COUNTERS["reuses"] == 2
@@ -136,7 +136,7 @@ def test_amg_refuses_indefinite_matrices():
 def test_factorize_amg_is_direct_below_the_size_threshold(monkeypatch):
     small = _grid_laplacian(10)
     assert small.shape[0] < linalg.AMG_MIN_SIZE
-    assert factorize(small, "amg").backend == linalg.resolve_backend("auto")
+    assert factorize(small, "amg").backend == factorize(small, "auto").backend
     assert linalg.AMG_COUNTERS["direct"] == 1
     monkeypatch.setattr(linalg, "AMG_MIN_SIZE", 50)
     f = factorize(small, "amg", rtol=1e-10)
@@ -148,7 +148,7 @@ def test_factorize_amg_is_direct_below_the_size_threshold(monkeypatch):
 def test_backend_vocabulary_knows_amg():
     assert linalg.check_backend("amg") == "amg" == linalg.resolve_backend("amg")
     assert "amg" in linalg.BACKENDS
-    with pytest.raises(ParameterError, match="valid: 'auto', 'cholmod', 'superlu', 'amg'"):
+    with pytest.raises(ParameterError, match="'auto', 'cholmod', 'qdldl', 'superlu', 'amg'"):
         linalg.check_backend("gmres")
     with pytest.raises(ParameterError, match="iterative"):
         linalg.SPDFactor(_grid_laplacian(4), "amg")

@@ -220,6 +220,108 @@ def test_superlu_order_is_reused_exactly():
         SPDFactor(a, "superlu", permuted=True)
 
 
+def _held_network_hessian(seed: int = 3, n: int = 300, scale: float = 1.0):
+    """The free block of a held Delaunay network's modified Hessian (SPD, ≥ 400 DOFs)."""
+    import scipy.sparse as sp
+
+    atoms = delaunay_network(seed=seed, n=n, size=40.0, activation=0.9, hold_every=5)
+    h = NetworkCalculator().get_hessian(atoms, modified=True)
+    free = np.flatnonzero(~cellase.optimize.fixed_dof_mask(atoms).ravel())
+    return (scale * h[free][:, free] + 1e-8 * sp.identity(len(free))).tocsc()
+
+
+def test_qdldl_refactorises_a_pattern_in_place_and_stays_correct():
+    """QDLDL with a SymbolicCache: one solver per pattern, refactorised; old factors still exact.
+
+    Solutions agree with SuperLU's; a factor whose pattern's solver was
+    refactorised by a later matrix still solves its own matrix; an
+    indefinite matrix is refused by its pivots' signs, and the pattern
+    factorises again after that.
+    """
+    import scipy.sparse as sp
+
+    pytest.importorskip("qdldl")
+    from cellase.linalg import QDLDL_MIN_SIZE, NotPositiveDefiniteError, SPDFactor, SymbolicCache
+
+    a = _held_network_hessian()
+    n = a.shape[0]
+    assert n >= QDLDL_MIN_SIZE
+    rng = np.random.default_rng(0)
+    b = rng.normal(size=n)
+    x = SPDFactor(a, "superlu").solve(b)
+    cache = SymbolicCache()
+    first = SPDFactor(a, "qdldl", symbolic=cache)
+    assert first.backend == "qdldl" and first.order is None and len(cache) == 1
+    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    a2 = (a + sp.diags(rng.uniform(0.1, 1.0, n))).tocsc()  # the same pattern, other values
+    second = SPDFactor(a2, "qdldl", symbolic=cache)
+    assert len(cache) == 1 and second._factor is first._factor  # refactorised in place
+    np.testing.assert_allclose(a2 @ second.solve(b), b, rtol=0, atol=1e-9 * np.abs(b).max())
+    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    assert first._factor is not second._factor  # the stale one refactorised a copy of its own
+    two = np.column_stack([b, 2.0 * b])
+    np.testing.assert_allclose(second.solve(two)[:, 1], 2.0 * second.solve(b), rtol=1e-12)
+    lam = np.sort(sp.linalg.eigsh(a2, k=2, sigma=0, which="LM", return_eigenvectors=False))
+    indefinite = (a2 - lam.mean() * sp.identity(n)).tocsc()  # one eigenvalue below zero
+    with pytest.raises(NotPositiveDefiniteError, match="1 pivots of the matrix are <= 0"):
+        SPDFactor(indefinite, "qdldl", symbolic=cache)
+    y = SPDFactor(indefinite, "qdldl", symbolic=cache, check_pd=False).solve(b)
+    np.testing.assert_allclose(indefinite @ y, b, rtol=0, atol=1e-8 * np.abs(b).max())
+    again = SPDFactor(a, "qdldl", symbolic=cache)
+    np.testing.assert_allclose(again.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    order = SPDFactor(a, "superlu").order  # handed over, as Newton does: ignored but permuted
+    permuted = SPDFactor(a[order][:, order], "qdldl", perm=order, permuted=True)
+    np.testing.assert_allclose(permuted.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    singular = sp.csc_matrix(np.kron(np.ones((2, 2)), np.eye(QDLDL_MIN_SIZE)))
+    with pytest.raises(NotPositiveDefiniteError, match="singular"):
+        SPDFactor(singular, "qdldl", check_pd=False)
+    other = SymbolicCache()
+    SPDFactor(a, "qdldl", symbolic=other)
+    SPDFactor(_held_network_hessian(seed=4), "qdldl", symbolic=other)  # another pattern
+    assert len(other) == 2
+
+
+def test_auto_uses_superlu_for_small_systems_and_qdldl_above():
+    """ "auto" without CHOLMOD: SuperLU below QDLDL_MIN_SIZE unknowns, QDLDL from it on."""
+    pytest.importorskip("qdldl")
+    from cellase import linalg
+
+    if linalg.HAVE_CHOLMOD:
+        pytest.skip("auto is CHOLMOD here")
+    a = _held_network_hessian()
+    small = a[:100][:, :100].tocsc()
+    assert linalg.factorize(small, "auto").backend == "superlu"
+    assert linalg.factorize(small, "qdldl").backend == "qdldl"  # asked for: always
+    assert linalg.factorize(a, "auto").backend == "qdldl"
+
+
+def test_newton_on_qdldl_reaches_superlus_minimum_reusing_its_analysis(monkeypatch):
+    """Newton with QDLDL: the same minimum as with SuperLU; one QDLDL analysis per pattern."""
+    pytest.importorskip("qdldl")
+    from cellase import linalg
+
+    made = []
+    real = linalg._qdldl.Solver
+
+    class Counting:
+        @staticmethod
+        def Solver(*args, **kwargs):  # noqa: N802 - qdldl's spelling
+            made.append(1)
+            return real(*args, **kwargs)
+
+    monkeypatch.setattr(linalg, "_qdldl", Counting)
+    ends = {}
+    for solver in ("superlu", "qdldl"):
+        atoms = delaunay_network(seed=3, n=300, size=40.0, activation=0.9, hold_every=5)
+        atoms.calc = NetworkCalculator()
+        opt = Newton(atoms, norm="l2", solver=solver, localize=False)
+        assert opt.run(fmax=1e-10, steps=200)
+        ends[solver] = (atoms.positions.copy(), opt.n_factorizations)
+    np.testing.assert_allclose(ends["qdldl"][0], ends["superlu"][0], rtol=0, atol=1e-7)
+    assert ends["qdldl"][1] >= 4
+    assert len(made) <= len(opt._symbolic) < ends["qdldl"][1]  # reused, not re-analysed
+
+
 def test_newton_gathers_its_free_block_once_per_pattern(cell):
     """The free-DOF block map is built once and, after the first factorisation, reordered.
 

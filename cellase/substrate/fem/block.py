@@ -83,10 +83,12 @@ class FEBlock(SubstrateModel):
         centre of the FA bounding box).
     min_patch_nodes : int
         Fewest surface nodes a patch may hold (default 4).
-    solver : {"auto", "cholmod", "superlu"}
+    solver : {"auto", "cholmod", "qdldl", "superlu"}
         Sparse factorisation (:mod:`cellase.linalg`; auto: CHOLMOD when
-        scikit-sparse is importable; ``"splu"`` is accepted for ``"superlu"``).
-        Resolved when the block is bound (:attr:`MeshInfo.solver`).
+        scikit-sparse is importable, else SuperLU — not QDLDL, which without
+        supernodes factorises these 3-D tangents 2–3× slower than SuperLU;
+        ``"splu"`` is accepted for ``"superlu"``). Resolved when the block
+        is bound (:attr:`MeshInfo.solver`).
     newton_tol : float
         Neo-Hookean: converged when every residual force component is below
         this [nN] (default 1e-8).
@@ -233,7 +235,9 @@ class FEBlockSubstrate(BoundSubstrate):
 
     def __init__(self, model: FEBlock, positions, orientations=None, area_strain=0.0):
         super().__init__(model, positions, orientations, area_strain)
-        self._backend = resolve_backend(model.solver)
+        backend = resolve_backend(model.solver)
+        # "auto" is SuperLU rather than QDLDL here (class docstring of FEBlock: `solver`)
+        self._backend = "superlu" if backend == "qdldl" and model.solver == "auto" else backend
         ext_lo, ext_hi = self._frame()
         t0 = time.perf_counter()
         mesh = self._mesh(ext_lo, ext_hi)
