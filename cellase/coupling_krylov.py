@@ -80,7 +80,7 @@ from scipy.sparse.linalg import LinearOperator, gmres
 
 from .calculators import NetworkCalculator
 from .errors import ConvergenceError
-from .linalg import NotPositiveDefiniteError, factorize
+from .linalg import NotPositiveDefiniteError, SymbolicCache, factorize, resolve_backend
 from .optimize import (
     CHOLMOD_MODE,
     LOCAL_STEPS,
@@ -231,18 +231,20 @@ def _shifted(h: sp.spmatrix) -> sp.csc_matrix:
     return (h + SHIFT * scale * sp.identity(h.shape[0], format="csr")).tocsc()
 
 
-def _factor_hessian(h: sp.spmatrix, modified: bool, solver: str, perm):
+def _factor_hessian(h: sp.spmatrix, modified: bool, solver: str, perm, symbolic):
     """``A = K + PᵀWP`` (h), shifted (:func:`_shifted`), factorised; None if singular.
 
     The exact K need not be definite (nor A: it only shifts the saddle system), so it is
-    factorised as it is (LDLᵀ-like: SuperLU without pivoting, CHOLMOD simplicial); the
-    modified K is PSD and A positive definite.
+    factorised as it is (LDLᵀ without pivoting: QDLDL, SuperLU without pivoting, CHOLMOD
+    simplicial); the modified K is PSD and A positive definite. *perm* (SuperLU's order)
+    may be None; *symbolic* keeps QDLDL's and CHOLMOD's analyses of the pattern.
     """
     try:
         return factorize(
             _shifted(h),
             solver,
             check_pd=False,
+            symbolic=symbolic,
             cholmod_mode=CHOLMOD_MODE if modified else "simplicial",
             perm=perm,
         )
@@ -559,6 +561,8 @@ def krylov_coupled(
     ptwp = _self_stiffness_matrix(sub, dof, n2)
     wmul = sub.apply_self_stiffness
     perm = None  # the nested-dissection order of A, from the first Hessian's pattern
+    ordered = resolve_backend(solver) == "superlu"  # the others order by themselves
+    symbolic = SymbolicCache()
     extra = {
         "gmres_iterations": [],
         "interior_newton_steps": 0,
@@ -621,9 +625,9 @@ def krylov_coupled(
         while True:
             tk = time.perf_counter()
             h = net.get_hessian(work, modified=modified).tocsr() + ptwp
-            if perm is None:  # the nested-dissection order, from the first Hessian's pattern
+            if perm is None and ordered:  # nested dissection, from the first Hessian's pattern
                 perm = dof_permutation(nested_dissection(work.positions, _node_graph(h)))
-            factor = _factor_hessian(h, modified, solver, perm)
+            factor = _factor_hessian(h, modified, solver, perm, symbolic)
             extra["factorizations"] += 1
             tg = time.perf_counter()
             t_factor += tg - tk

@@ -277,11 +277,12 @@ def test_an_indefinite_exact_hessian_is_factorised_not_refused(two_cells):
     with pytest.raises(NotPositiveDefiniteError):
         factorize(h.tocsc(), "superlu")
     perm = ck.dof_permutation(ck.nested_dissection(work.positions, ck._node_graph(h)))
-    factor = ck._factor_hessian(h, False, "auto", perm)
     a = ck._shifted(h)
     b = np.random.default_rng(0).normal(size=n2)
-    x = factor.solve(b)
-    assert np.linalg.norm(a @ x - b) < 1e-9 * np.linalg.norm(b)
+    for solver in ("auto", "superlu"):  # QDLDL (or CHOLMOD) and SuperLU: LDLᵀ unpivoted
+        factor = ck._factor_hessian(h, False, solver, perm, ck.SymbolicCache())
+        x = factor.solve(b)
+        assert np.linalg.norm(a @ x - b) < 1e-9 * np.linalg.norm(b)
 
 
 def test_a_singular_hessian_is_named_not_looped_on(two_cells, monkeypatch):
