@@ -428,7 +428,10 @@ class Newton(Optimizer):
     Attributes
     ----------
     solver : str
-        The sparse backend used, ``"cholmod"``, ``"superlu"`` or ``"amg"``.
+        The sparse backend used, ``"cholmod"``, ``"qdldl"``, ``"superlu"`` or
+        ``"amg"`` (with ``"auto"``, systems below
+        :data:`cellase.linalg.QDLDL_MIN_SIZE` unknowns are factorised by
+        SuperLU whatever it says).
     n_factorizations : int
         Sparse factorisations (or AMG set-ups) so far (an attempt with the
         exact Hessian that turned out indefinite counts too).

@@ -151,7 +151,9 @@ error; the far field does not.
 
 Sparse solver (:mod:`cellase.linalg`): CHOLMOD (scikit-sparse) when
 importable, else SciPy's SuperLU with a symmetric (minimum-degree on Aᵀ + A)
-ordering; both refuse a tangent that is not positive definite.
+ordering (not QDLDL, the networks' default: without supernodes it is 2–3×
+slower on these 3-D tangents); both refuse a tangent that is not positive
+definite.
 
 Modules
 -------
