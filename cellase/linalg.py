@@ -6,9 +6,14 @@ tangent of the coupling (:mod:`cellase.coupling`) and the finite-element
 block (:mod:`cellase.substrate.fem`). One vocabulary of backends:
 
 ``"auto"``
-    CHOLMOD when scikit-sparse is importable, else QDLDL (SuperLU for
-    systems below :data:`QDLDL_MIN_SIZE` unknowns), else SuperLU (resolved
-    once, by :func:`resolve_backend`).
+    QDLDL (SuperLU for systems below :data:`QDLDL_MIN_SIZE` unknowns); without
+    qdldl, CHOLMOD when scikit-sparse is importable, else SuperLU (resolved
+    once, by :func:`resolve_backend`). With their analyses kept per pattern,
+    QDLDL refactorises network Hessians faster than CHOLMOD too (a cell's:
+    1.6 ms against 2.1 ms simplicial and 7.3 ms supernodal; a 50-cell
+    monolayer's: 116 against 199 and 412 ms; ``benchmarks/README.md``). The
+    FE block's 3-D tangents are another matter: there ``"auto"`` is CHOLMOD
+    or SuperLU (:class:`~cellase.substrate.FEBlock`).
 ``"cholmod"``
     scikit-sparse's CHOLMOD Cholesky factorisation; it finds a matrix that
     is not positive definite while factorising it (the supernodal LLᵀ fails
@@ -124,9 +129,9 @@ except ImportError:  # pragma: no cover - depends on the environment
 BACKENDS = ("auto", "cholmod", "qdldl", "superlu", "amg")
 #: Other spellings accepted for a backend (kept for existing user code).
 BACKEND_ALIASES = {"splu": "superlu"}
-#: True when scikit-sparse's CHOLMOD is importable (what ``"auto"`` picks then).
+#: True when scikit-sparse's CHOLMOD is importable (``"auto"`` without qdldl).
 HAVE_CHOLMOD: bool = _cholmod_cholesky is not None
-#: True when the qdldl package is importable (what ``"auto"`` picks without CHOLMOD).
+#: True when the qdldl package, a dependency, is importable (what ``"auto"`` picks).
 HAVE_QDLDL: bool = _qdldl is not None
 
 #: ``"auto"`` factorises systems of fewer unknowns with SuperLU when it would
@@ -175,9 +180,9 @@ def check_backend(name: str, what: str = "solver") -> str:
 def resolve_backend(name: str = "auto", what: str = "solver") -> str:
     """The backend *name* selects here: ``"cholmod"``, ``"qdldl"``, ``"superlu"`` or ``"amg"``.
 
-    ``"auto"`` is CHOLMOD when scikit-sparse is importable, else QDLDL when
-    qdldl is, else SuperLU (never the iterative ``"amg"``, which is only used
-    when asked for). A factorisation asked for with ``"auto"`` that resolves
+    ``"auto"`` is QDLDL when qdldl is importable, else CHOLMOD when
+    scikit-sparse is, else SuperLU (never the iterative ``"amg"``, which is
+    only used when asked for). A factorisation asked for with ``"auto"`` that resolves
     to QDLDL uses SuperLU on systems below :data:`QDLDL_MIN_SIZE` unknowns
     (:class:`SPDFactor`).
 
@@ -225,9 +230,9 @@ def resolve_backend(name: str = "auto", what: str = "solver") -> str:
 
 def _auto_backend() -> str:
     """What ``"auto"`` is here (module docstring)."""
-    if HAVE_CHOLMOD:
-        return "cholmod"
-    return "qdldl" if HAVE_QDLDL else "superlu"
+    if HAVE_QDLDL:
+        return "qdldl"
+    return "cholmod" if HAVE_CHOLMOD else "superlu"
 
 
 class _LDLPattern:

@@ -395,10 +395,10 @@ class Newton(Optimizer):
         (default) or the 2-norm of all free forces (LAMMPS' ``ftol``).
     solver : {"auto", "cholmod", "qdldl", "superlu", "amg"}
         Sparse solver (:mod:`cellase.linalg`; ``"splu"`` is accepted for
-        ``"superlu"``); "auto" uses CHOLMOD where scikit-sparse is
-        installed, else QDLDL (SciPy's SuperLU on systems below
-        :data:`cellase.linalg.QDLDL_MIN_SIZE` unknowns, such as most
-        patches of the local refinement). The ordering and elimination tree
+        ``"superlu"``); "auto" uses QDLDL (SciPy's SuperLU on systems
+        below :data:`cellase.linalg.QDLDL_MIN_SIZE` unknowns, such as most
+        patches of the local refinement; CHOLMOD or SuperLU where qdldl is
+        not installed). The ordering and elimination tree
         of each Hessian pattern are kept (:class:`cellase.linalg.SymbolicCache`)
         and only the numeric factorisation is redone. ``"amg"``: CG preconditioned by
         algebraic multigrid on systems of at least

@@ -157,7 +157,7 @@ def test_spd_solver_vocabulary():
     """One backend vocabulary ("splu" kept as an alias), one error for a bad name."""
     spd = sp.csc_matrix(np.array([[4.0, 1.0], [1.0, 3.0]]))
     assert linalg.factorize(spd, "splu").backend == "superlu"
-    auto = "cholmod" if linalg.HAVE_CHOLMOD else "qdldl" if linalg.HAVE_QDLDL else "superlu"
+    auto = "qdldl" if linalg.HAVE_QDLDL else "cholmod" if linalg.HAVE_CHOLMOD else "superlu"
     assert linalg.resolve_backend("auto") == auto
     with pytest.raises(ParameterError, match=r"'lu' is not known; valid: 'auto', 'cholmod'"):
         linalg.factorize(spd, "lu")

@@ -282,12 +282,10 @@ def test_qdldl_refactorises_a_pattern_in_place_and_stays_correct():
 
 
 def test_auto_uses_superlu_for_small_systems_and_qdldl_above():
-    """ "auto" without CHOLMOD: SuperLU below QDLDL_MIN_SIZE unknowns, QDLDL from it on."""
+    """ "auto": SuperLU below QDLDL_MIN_SIZE unknowns, QDLDL from it on (CHOLMOD or not)."""
     pytest.importorskip("qdldl")
     from cellase import linalg
 
-    if linalg.HAVE_CHOLMOD:
-        pytest.skip("auto is CHOLMOD here")
     a = _held_network_hessian()
     small = a[:100][:, :100].tocsc()
     assert linalg.factorize(small, "auto").backend == "superlu"

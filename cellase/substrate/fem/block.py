@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ...checks import as_points, check_patch_size, check_positive
 from ...errors import GeometryError, ParameterError
-from ...linalg import SymbolicCache, check_backend, factorize, resolve_backend
+from ...linalg import HAVE_CHOLMOD, SymbolicCache, check_backend, factorize, resolve_backend
 from ...loading import as_prestretch
 from ..analytic import C10, D1
 from ..base import BoundSubstrate, SubstrateModel
@@ -85,10 +85,11 @@ class FEBlock(SubstrateModel):
         Fewest surface nodes a patch may hold (default 4).
     solver : {"auto", "cholmod", "qdldl", "superlu"}
         Sparse factorisation (:mod:`cellase.linalg`; auto: CHOLMOD when
-        scikit-sparse is importable, else SuperLU — not QDLDL, which without
-        supernodes factorises these 3-D tangents 2–3× slower than SuperLU;
-        ``"splu"`` is accepted for ``"superlu"``). Resolved when the block
-        is bound (:attr:`MeshInfo.solver`).
+        scikit-sparse is importable, else SuperLU — not QDLDL, the networks'
+        default, which without supernodes factorises these 3-D tangents
+        2–3× slower than SuperLU; ``"splu"`` is accepted for
+        ``"superlu"``). Resolved when the block is bound
+        (:attr:`MeshInfo.solver`).
     newton_tol : float
         Neo-Hookean: converged when every residual force component is below
         this [nN] (default 1e-8).
@@ -235,9 +236,9 @@ class FEBlockSubstrate(BoundSubstrate):
 
     def __init__(self, model: FEBlock, positions, orientations=None, area_strain=0.0):
         super().__init__(model, positions, orientations, area_strain)
-        backend = resolve_backend(model.solver)
-        # "auto" is SuperLU rather than QDLDL here (class docstring of FEBlock: `solver`)
-        self._backend = "superlu" if backend == "qdldl" and model.solver == "auto" else backend
+        # "auto" is CHOLMOD or SuperLU here, not QDLDL (class docstring of FEBlock: `solver`)
+        auto = "cholmod" if HAVE_CHOLMOD else "superlu"
+        self._backend = auto if model.solver == "auto" else resolve_backend(model.solver)
         ext_lo, ext_hi = self._frame()
         t0 = time.perf_counter()
         mesh = self._mesh(ext_lo, ext_hi)
