@@ -63,18 +63,6 @@ __all__ = [
 #: the simplicial LDLᵀ would not.
 CHOLMOD_MODE = "supernodal"
 
-#: On systems of at least this many free DOFs, where a factorisation is costly,
-#: consecutive refusals of the exact Hessian make Newton skip it for 1, 2, 4, …
-#: steps (at most :data:`EXACT_BACKOFF_CAP`) instead of 1. Measured side by side
-#: (``benchmarks/README.md``): the 203-cell relaxation (666k DOFs; 5 of its 17
-#: global factorisations were refused exact Hessians) 33.6 s of CPU against
-#: 38.4 s, the same 17 iterations and energy; on single cells (≈ 5k DOFs, a
-#: refused attempt costs ~2 ms) the back-off made ``couple()`` 7 % slower, so
-#: small systems keep skipping one step.
-EXACT_BACKOFF_MIN_SIZE = 100_000
-#: The longest run of steps the exact Hessian is skipped for after refusals.
-EXACT_BACKOFF_CAP = 4
-
 #: Bounds of the forcing term η of an iterative backend (``solver="amg"``):
 #: step k is solved to ``‖H p − f‖ ≤ η_k ‖f‖`` with ``η_k = min(0.1, max(1e-6,
 #: ‖f_k‖ / ‖f_0‖))`` — shrinking with the force norm, as in Dembo, Eisenstat
@@ -520,8 +508,7 @@ class Newton(Optimizer):
         self._free = np.flatnonzero(~fixed.ravel())
         self._adjacency = None
         self._block_cache = None
-        self._skip_exact = 0  # steps left that go straight to the modified Hessian
-        self._refused = 0  # exact Hessians refused in a row
+        self._skip_exact = False
         self._force0 = None  # ‖f‖ of the first step (forcing terms)
         self._local_from = None  # ‖f‖ before the last step, if it was a local one
         self.localize = self._localizable(atoms, fixed, localize)
@@ -610,10 +597,7 @@ class Newton(Optimizer):
         After a step whose exact Hessian was indefinite (found while
         factorising it or, with an iterative backend, while solving) the next
         step goes straight to the modified one (the exact factorisation would
-        most likely be wasted), and the one after tries the exact one again;
-        on systems of at least :data:`EXACT_BACKOFF_MIN_SIZE` free DOFs the
-        k-th refusal in a row skips it for ``min(2^(k-1), EXACT_BACKOFF_CAP)``
-        steps.
+        most likely be wasted), and the one after tries the exact one again.
         """
         rtol = self._forcing(f)
         if self.modified and not self._skip_exact:
@@ -621,15 +605,11 @@ class Newton(Optimizer):
             # the modified one (PSD everywhere) would converge only linearly on soft modes
             self.n_factorizations += 1
             try:
-                p = self._factorize(False, True, rtol).solve(f)
-                self._refused = 0
-                return p
+                return self._factorize(False, True, rtol).solve(f)
             except NotPositiveDefiniteError:
-                self._refused += 1
-                big = len(self._free) >= EXACT_BACKOFF_MIN_SIZE
-                self._skip_exact = min(2 ** (self._refused - 1), EXACT_BACKOFF_CAP) if big else 1
+                self._skip_exact = True
         elif self._skip_exact:
-            self._skip_exact -= 1
+            self._skip_exact = False
         p = self._factorize(self.modified, False, rtol).solve(f)
         self.n_factorizations += 1
         self.n_modified += 1

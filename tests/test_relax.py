@@ -320,42 +320,6 @@ def test_newton_on_qdldl_reaches_superlus_minimum_reusing_its_analysis(monkeypat
     assert len(made) <= len(opt._symbolic) < ends["qdldl"][1]  # reused, not re-analysed
 
 
-@pytest.mark.parametrize("big", [False, True])
-def test_refused_exact_hessians_back_off_on_large_systems(monkeypatch, big):
-    """Exact Hessians refused in a row: skipped 1 step each on small systems; 1, 2, 4, 4 on large.
-
-    Every exact factorisation is refused here; the minimum (of the modified
-    Newton) is the same either way.
-    """
-    from cellase import optimize
-    from cellase.linalg import NotPositiveDefiniteError
-
-    if big:  # this network counts as large
-        monkeypatch.setattr(optimize, "EXACT_BACKOFF_MIN_SIZE", 1)
-    kinds = []
-    real = optimize.factorize
-
-    def refusing(a, backend, check_pd=True, **kw):
-        kinds.append("exact" if check_pd else "modified")
-        if check_pd:
-            raise NotPositiveDefiniteError("refused (test)")
-        return real(a, backend, check_pd=check_pd, **kw)
-
-    monkeypatch.setattr(optimize, "factorize", refusing)
-    atoms = delaunay_network(seed=7, n=300, size=40.0, activation=0.85, hold_every=6)
-    atoms.calc = NetworkCalculator()
-    opt = Newton(atoms, norm="l2", localize=False)
-    opt.run(fmax=1e-12, steps=16)
-    tried = [k for k, kind in enumerate(kinds) if kind == "exact"]
-    steps_with_exact = [k - i for i, k in enumerate(tried)]  # each attempt adds one entry
-    skips = np.diff(steps_with_exact) - 1
-    assert opt.nsteps == 16
-    if big:
-        assert skips[:4].tolist() == [1, 2, 4, 4] and optimize.EXACT_BACKOFF_CAP == 4
-    else:
-        assert skips[:4].tolist() == [1, 1, 1, 1]
-
-
 def test_newton_gathers_its_free_block_once_per_pattern(cell):
     """The free-DOF block map is built once and, after the first factorisation, reordered.
 
