@@ -379,10 +379,11 @@ class SPDFactor:
     Raises
     ------
     NotPositiveDefiniteError
-        The matrix is not positive definite (CHOLMOD; SuperLU with
+        The matrix is not positive definite (CHOLMOD; SuperLU and QDLDL with
         ``check_pd``), or exactly singular.
     cellase.errors.ParameterError
-        A bad backend name, or ``"cholmod"`` without scikit-sparse.
+        A bad backend name, ``"cholmod"`` without scikit-sparse or
+        ``"qdldl"`` without qdldl.
 
     Examples
     --------

@@ -578,7 +578,7 @@ def infer_stress(
         normals ``n`` (2, ...) (e.g. ``σ_out(x) · n``); default a free edge.
     backend : str
         Sparse SPD solver of :func:`cellase.linalg.factorize` (``"auto"``:
-        CHOLMOD if installed, else QDLDL, else SuperLU; ``"amg"`` for very
+        QDLDL, else CHOLMOD if installed, else SuperLU; ``"amg"`` for very
         large sheets).
 
     Returns
