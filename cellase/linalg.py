@@ -6,9 +6,10 @@ tangent of the coupling (:mod:`cellase.coupling`) and the finite-element
 block (:mod:`cellase.substrate.fem`). One vocabulary of backends:
 
 ``"auto"``
-    QDLDL (SuperLU for systems below :data:`QDLDL_MIN_SIZE` unknowns); without
-    qdldl, CHOLMOD when scikit-sparse is importable, else SuperLU (resolved
-    once, by :func:`resolve_backend`). With their analyses kept per pattern,
+    QDLDL (SuperLU for systems below :data:`QDLDL_MIN_SIZE` unknowns, PARDISO
+    from :data:`PARDISO_MIN_SIZE` on where MKL is loadable); without qdldl,
+    CHOLMOD when scikit-sparse is importable, else SuperLU (resolved once, by
+    :func:`resolve_backend`). With their analyses kept per pattern,
     QDLDL refactorises network Hessians faster than CHOLMOD too (a cell's:
     1.6 ms against 2.1 ms simplicial and 7.3 ms supernodal; a 50-cell
     monolayer's: 116 against 199 and 412 ms; ``benchmarks/README.md``). The
@@ -32,6 +33,15 @@ block (:mod:`cellase.substrate.fem`). One vocabulary of backends:
     against 8.4 ms for SuperLU in a remembered order and 12 ms with its
     ordering; its solves are ~5× faster than SuperLU's too;
     ``benchmarks/README.md``).
+``"pardiso"``
+    Intel MKL's PARDISO (:mod:`cellase.pardiso`, through ctypes; needs
+    ``pip install mkl``): a supernodal Cholesky factorisation with a
+    nested-dissection ordering and threads, the one for the Newton systems
+    of large monolayers (2,000 cells, 6.6 M DOFs: a refactorisation in 6.4 s
+    against QDLDL's 42 s; ``benchmarks/README.md``). It refuses a matrix
+    that is not positive definite while factorising it, whatever
+    ``check_pd``; its analysis is kept per pattern in a
+    :class:`SymbolicCache`, as QDLDL's.
 ``"superlu"`` (alias ``"splu"``)
     SciPy's SuperLU with a symmetric ordering (minimum degree on Aᵀ + A) and
     diagonal pivoting (``diag_pivot_thresh = 0``), so that ``P A Pᵀ = L U``
@@ -91,6 +101,7 @@ from .amg import (
     reset_amg_counters,
 )
 from .errors import NotPositiveDefiniteError, ParameterError
+from .pardiso import HAVE_PARDISO, PardisoSolver, require_pardiso
 
 __all__ = [
     "AMG_MIN_SIZE",
@@ -99,12 +110,15 @@ __all__ = [
     "BACKEND_ALIASES",
     "AMG_RTOL",
     "HAVE_CHOLMOD",
+    "HAVE_PARDISO",
     "HAVE_PYAMG",
     "HAVE_QDLDL",
+    "PARDISO_MIN_SIZE",
     "QDLDL_MIN_SIZE",
     "NotPositiveDefiniteError",
     "SPDFactor",
     "SymbolicCache",
+    "auto_backend",
     "check_backend",
     "clear_amg_cache",
     "factorize",
@@ -126,7 +140,7 @@ except ImportError:  # pragma: no cover - depends on the environment
     _qdldl = None
 
 #: Backend names accepted by :func:`factorize` (besides the aliases).
-BACKENDS = ("auto", "cholmod", "qdldl", "superlu", "amg")
+BACKENDS = ("auto", "cholmod", "qdldl", "pardiso", "superlu", "amg")
 #: Other spellings accepted for a backend (kept for existing user code).
 BACKEND_ALIASES = {"splu": "superlu"}
 #: True when scikit-sparse's CHOLMOD is importable (``"auto"`` without qdldl).
@@ -140,6 +154,12 @@ HAVE_QDLDL: bool = _qdldl is not None
 #: refinement (84 DOFs: 0.32 against 0.08 ms; 554 DOFs: 0.70 against 0.83 ms;
 #: ``benchmarks/README.md``).
 QDLDL_MIN_SIZE = 400
+
+#: ``"auto"`` factorises systems of at least this many unknowns with PARDISO
+#: where MKL is loadable: its supernodes win over QDLDL's scalar elimination
+#: on the large fronts of monolayers, not on cells (refactorisations,
+#: ``benchmarks/README.md``).
+PARDISO_MIN_SIZE = 200_000
 
 
 def check_backend(name: str, what: str = "solver") -> str:
@@ -171,20 +191,22 @@ def check_backend(name: str, what: str = "solver") -> str:
     canonical = BACKEND_ALIASES.get(name, name) if isinstance(name, str) else name
     if canonical not in BACKENDS:
         raise ParameterError(
-            f"{what} = {name!r} is not known; valid: 'auto', 'cholmod', 'qdldl', 'superlu', 'amg' "
+            f"{what} = {name!r} is not known; valid: 'auto', 'cholmod', 'qdldl', 'pardiso', "
+            "'superlu', 'amg' "
             "(or 'splu', an alias of 'superlu')"
         )
     return canonical
 
 
 def resolve_backend(name: str = "auto", what: str = "solver") -> str:
-    """The backend *name* selects here: ``"cholmod"``, ``"qdldl"``, ``"superlu"`` or ``"amg"``.
+    """The backend *name* selects here (a name of :data:`BACKENDS` other than ``"auto"``).
 
     ``"auto"`` is QDLDL when qdldl is importable, else CHOLMOD when
     scikit-sparse is, else SuperLU (never the iterative ``"amg"``, which is
-    only used when asked for). A factorisation asked for with ``"auto"`` that resolves
-    to QDLDL uses SuperLU on systems below :data:`QDLDL_MIN_SIZE` unknowns
-    (:class:`SPDFactor`).
+    only used when asked for). A factorisation asked for with ``"auto"``
+    picks by its size (:func:`auto_backend`): SuperLU below
+    :data:`QDLDL_MIN_SIZE` unknowns instead of QDLDL, PARDISO from
+    :data:`PARDISO_MIN_SIZE` on where MKL is loadable.
 
     Parameters
     ----------
@@ -201,7 +223,7 @@ def resolve_backend(name: str = "auto", what: str = "solver") -> str:
     ------
     cellase.errors.ParameterError
         An unknown name, ``"cholmod"`` without scikit-sparse, ``"qdldl"``
-        without qdldl or ``"amg"`` without pyamg.
+        without qdldl, ``"pardiso"`` without MKL or ``"amg"`` without pyamg.
 
     Examples
     --------
@@ -225,33 +247,74 @@ def resolve_backend(name: str = "auto", what: str = "solver") -> str:
         )
     if canonical == "amg":
         require_pyamg(name, what)
+    if canonical == "pardiso":
+        require_pardiso(name, what)
     return canonical
 
 
 def _auto_backend() -> str:
-    """What ``"auto"`` is here (module docstring)."""
+    """What ``"auto"`` is here, whatever the size (module docstring)."""
     if HAVE_QDLDL:
         return "qdldl"
     return "cholmod" if HAVE_CHOLMOD else "superlu"
 
 
-class _LDLPattern:
-    """One sparsity pattern of QDLDL factorisations: its upper triangle and its solver.
+def auto_backend(n: int) -> str:
+    """The backend ``"auto"`` factorises a system of *n* unknowns with.
 
-    The solver (QDLDL's ordering, elimination tree and the numeric factor)
+    PARDISO from :data:`PARDISO_MIN_SIZE` unknowns on where MKL is loadable;
+    else :func:`resolve_backend`'s ``"auto"``, with SuperLU instead of QDLDL
+    below :data:`QDLDL_MIN_SIZE` unknowns.
+
+    Examples
+    --------
+    >>> auto_backend(10)
+    'superlu'
+    >>> auto_backend(5_000) == resolve_backend("auto")
+    True
+    """
+    if HAVE_PARDISO and n >= PARDISO_MIN_SIZE:
+        return "pardiso"
+    backend = _auto_backend()
+    return "superlu" if backend == "qdldl" and n < QDLDL_MIN_SIZE else backend
+
+
+class _SharedPattern:
+    """One sparsity pattern of QDLDL or PARDISO factorisations: its triangle and its solver.
+
+    The triangle each backend reads is gathered from a CSC matrix of the
+    pattern by one index map: QDLDL's upper triangle in CSC; PARDISO's upper
+    triangle in CSR, which for a symmetric matrix is its lower triangle in
+    CSC, with explicit zeros for diagonal entries the pattern lacks. The
+    solver (the ordering and symbolic factorisation, and the numeric factor)
     is refactorised in place by each new matrix of the pattern; it holds the
     factor of its :attr:`owner`'s matrix. A factor whose matrix was replaced
     since refactorises a copy of its own on its next solve (:class:`SPDFactor`).
     """
 
-    def __init__(self, a: sp.csc_matrix):
+    def __init__(self, a: sp.csc_matrix, backend: str):
         n = a.shape[0]
+        self.backend = backend
         self.pattern = (a.indptr.copy(), a.indices.copy())
         cols = np.repeat(np.arange(n, dtype=a.indices.dtype), np.diff(a.indptr))
-        self.take = np.flatnonzero(a.indices <= cols)  # entries of the upper triangle
-        self.indices = a.indices[self.take]
+        keep = a.indices <= cols if backend == "qdldl" else a.indices >= cols
+        self.take = np.flatnonzero(keep)
+        rows, owners = a.indices[self.take], cols[self.take]
+        self.pad = False
+        if backend == "pardiso":
+            stored = np.zeros(n, dtype=bool)
+            stored[rows[rows == owners]] = True
+            missing = np.flatnonzero(~stored)
+            if len(missing):  # point at a zero appended to the data (values())
+                self.pad = True
+                take = np.concatenate([self.take, np.full(len(missing), a.nnz)])
+                rows = np.concatenate([rows, missing.astype(rows.dtype)])
+                owners = np.concatenate([owners, missing.astype(owners.dtype)])
+                order = np.lexsort((rows, owners))
+                self.take, rows, owners = take[order], rows[order], owners[order]
+        self.indices = rows
         self.indptr = np.zeros(n + 1, dtype=a.indptr.dtype)
-        np.cumsum(np.bincount(cols[self.take], minlength=n), out=self.indptr[1:])
+        np.cumsum(np.bincount(owners, minlength=n), out=self.indptr[1:])
         self.solver: Any = None
         self.owner: SPDFactor | None = None
 
@@ -260,9 +323,47 @@ class _LDLPattern:
         indptr, indices = self.pattern
         return np.array_equal(a.indptr, indptr) and np.array_equal(a.indices, indices)
 
-    def upper(self, a: sp.csc_matrix) -> sp.csc_matrix:
-        """The upper triangle of *a* (this pattern, sorted indices), as QDLDL takes it."""
-        return sp.csc_matrix((a.data[self.take], self.indices, self.indptr), shape=a.shape)
+    def triangle(self, a: sp.csc_matrix) -> Any:
+        """*a*'s triangle (this pattern, sorted indices) as the backend takes it.
+
+        QDLDL: the upper triangle, a CSC matrix; PARDISO: the upper
+        triangle's CSR arrays ``(data, indptr, indices)``.
+        """
+        data = np.append(a.data, 0.0) if self.pad else a.data
+        if self.backend == "qdldl":
+            return sp.csc_matrix((data[self.take], self.indices, self.indptr), shape=a.shape)
+        return data[self.take], self.indptr, self.indices
+
+    def new_solver(self, triangle: Any) -> Any:
+        """A solver of the backend for *triangle* (:meth:`triangle`), analysed and factorised."""
+        if self.backend == "qdldl":
+            return _qdldl.Solver(triangle, upper=True)
+        return PardisoSolver(upper=triangle)
+
+    def refactor(self, triangle: Any) -> None:
+        """Factorise *triangle* (:meth:`triangle`) with this pattern's analysis (made if none).
+
+        Raises NotPositiveDefiniteError: PARDISO at a non-positive pivot (its
+        analysis stays for the next matrix), QDLDL at a zero pivot (its solver
+        is dropped: QDLDL analyses and factorises in one).
+        """
+        if self.backend == "pardiso":
+            if self.solver is None:
+                self.solver = PardisoSolver(upper=triangle, factor=False)
+            try:
+                self.solver.factor(upper=triangle)
+            except NotPositiveDefiniteError:
+                self.owner = None
+                raise
+            return
+        try:
+            if self.solver is None:
+                self.solver = _qdldl.Solver(triangle, upper=True)
+            else:
+                self.solver.update(triangle, upper=True)
+        except RuntimeError as exc:  # a zero pivot: "not quasi-definite"
+            self.solver = self.owner = None
+            raise NotPositiveDefiniteError(f"QDLDL: {exc} (a zero pivot: A is singular)") from None
 
 
 class SymbolicCache:
@@ -320,12 +421,12 @@ class SymbolicCache:
         """
         return self._entry(self._key(mode, a), lambda: _cholmod_analyze(a, mode=mode))
 
-    def ldl_pattern(self, a: sp.csc_matrix) -> _LDLPattern:
-        """The QDLDL pattern entry of *a* (sorted indices); created on first use."""
-        key = self._key("qdldl", a)
-        entry = self._entry(key, lambda: _LDLPattern(a))
+    def shared_pattern(self, a: sp.csc_matrix, backend: str) -> _SharedPattern:
+        """The QDLDL or PARDISO pattern entry of *a* (sorted indices); created on first use."""
+        key = self._key(backend, a)
+        entry = self._entry(key, lambda: _SharedPattern(a, backend))
         if not entry.fits(a):  # a hash collision: the new pattern replaces it
-            entry = self._analyses[key] = _LDLPattern(a)
+            entry = self._analyses[key] = _SharedPattern(a, backend)
         return entry
 
 
@@ -336,19 +437,19 @@ class SPDFactor:
     ----------
     a : scipy.sparse matrix, shape (n, n)
         The matrix (converted to CSC).
-    backend : {"auto", "cholmod", "qdldl", "superlu"}
+    backend : {"auto", "cholmod", "qdldl", "pardiso", "superlu"}
         Backend (``"splu"`` = ``"superlu"``); module docstring. ``"auto"``
-        that resolves to QDLDL factorises systems below
-        :data:`QDLDL_MIN_SIZE` unknowns with SuperLU.
+        picks by the size of *a* (:func:`auto_backend`).
     check_pd : bool
         SuperLU and QDLDL: test the pivots' signs (inertia) and refuse a
         matrix that is not positive definite (default). False skips the test
         (SuperLU: a copy of U) for matrices positive definite by
-        construction. CHOLMOD always tests.
+        construction. CHOLMOD and PARDISO (Cholesky factorisations) always
+        test.
     symbolic : SymbolicCache, optional
-        CHOLMOD and QDLDL: reuse the symbolic analysis of *a*'s pattern from
-        this cache (QDLDL: refactorise the cache's factor of the pattern;
-        :class:`SymbolicCache`).
+        CHOLMOD, QDLDL and PARDISO: reuse the symbolic analysis of *a*'s
+        pattern from this cache (QDLDL and PARDISO: refactorise the cache's
+        factor of the pattern; :class:`SymbolicCache`).
     cholmod_mode : {"auto", "supernodal", "simplicial"}
         CHOLMOD's factorisation mode (default ``"auto"``: CHOLMOD chooses).
         ``"supernodal"`` (LLᵀ) is certain to refuse an indefinite matrix.
@@ -357,7 +458,7 @@ class SPDFactor:
         ``A[perm][:, perm]`` in (e.g. :func:`cellase.ordering.nested_dissection`,
         or the :attr:`order` of an earlier factorisation of the same pattern)
         instead of SuperLU's minimum degree; solves are permuted back.
-        CHOLMOD and QDLDL order by themselves and ignore it.
+        CHOLMOD, QDLDL and PARDISO order by themselves and ignore it.
     permuted : bool
         With *perm*: *a* is ``A[perm][:, perm]`` already (a caller that
         assembles the permuted matrix directly saves the permutation of every
@@ -367,23 +468,23 @@ class SPDFactor:
     Attributes
     ----------
     backend : str
-        ``"cholmod"``, ``"qdldl"`` or ``"superlu"``: the backend used.
+        ``"cholmod"``, ``"qdldl"``, ``"pardiso"`` or ``"superlu"``: the backend used.
     order : ndarray of int or None
         SuperLU: the elimination order of A's rows and columns (*perm* when
         given, else that of SuperLU's minimum-degree ordering), to pass as
         *perm* to later factorisations of matrices with the same pattern —
         the ordering is most of the cost of a small factorisation (a cell's
-        Newton Hessian: 17 ms with it, 10 ms without). None for CHOLMOD and
-        QDLDL (they keep their orderings in a :class:`SymbolicCache`).
+        Newton Hessian: 17 ms with it, 10 ms without). None for the others
+        (they keep their orderings in a :class:`SymbolicCache`).
 
     Raises
     ------
     NotPositiveDefiniteError
-        The matrix is not positive definite (CHOLMOD; SuperLU and QDLDL with
-        ``check_pd``), or exactly singular.
+        The matrix is not positive definite (CHOLMOD and PARDISO; SuperLU
+        and QDLDL with ``check_pd``), or exactly singular.
     cellase.errors.ParameterError
-        A bad backend name, ``"cholmod"`` without scikit-sparse or
-        ``"qdldl"`` without qdldl.
+        A bad backend name, ``"cholmod"`` without scikit-sparse,
+        ``"qdldl"`` without qdldl or ``"pardiso"`` without MKL.
 
     Examples
     --------
@@ -410,12 +511,8 @@ class SPDFactor:
     ):
         self.backend = resolve_backend(backend)
         self._perm = None
-        if (
-            self.backend == "qdldl"
-            and a.shape[0] < QDLDL_MIN_SIZE
-            and check_backend(backend) == "auto"
-        ):
-            self.backend = "superlu"
+        if check_backend(backend) == "auto":
+            self.backend = auto_backend(a.shape[0])
         if self.backend == "amg":
             raise ParameterError(
                 "SPDFactor is a direct factorisation; backend 'amg' is iterative: use "
@@ -424,11 +521,11 @@ class SPDFactor:
         if permuted and perm is None:
             raise ParameterError("permuted=True needs the permutation perm that was applied")
         a = sp.csc_matrix(a)
-        if permuted and self.backend in ("cholmod", "qdldl"):
+        if permuted and self.backend != "superlu":
             # they order A[perm][:, perm] by themselves; solves permute
             self._perm = np.asarray(perm, dtype=np.int64)
-        if self.backend == "qdldl":
-            self._factor_ldl(a, symbolic, check_pd)
+        if self.backend in ("qdldl", "pardiso"):
+            self._factor_shared(a, symbolic, check_pd)
             return
         if self.backend == "cholmod":
             try:
@@ -462,23 +559,20 @@ class SPDFactor:
             if negative:
                 raise NotPositiveDefiniteError(f"{negative} pivots of the matrix are <= 0")
 
-    def _factor_ldl(self, a: sp.csc_matrix, symbolic: SymbolicCache | None, check_pd: bool):
-        """QDLDL's ``L D Lᵀ`` of *a*, on the cache's factor of its pattern where given."""
+    def _factor_shared(self, a: sp.csc_matrix, symbolic: SymbolicCache | None, check_pd: bool):
+        """QDLDL's ``L D Lᵀ`` or PARDISO's ``L Lᵀ`` of *a*, refactorising its pattern's solver."""
         a = a.sorted_indices() if not a.has_sorted_indices else a
-        pattern = _LDLPattern(a) if symbolic is None else symbolic.ldl_pattern(a)
-        self._upper = pattern.upper(a)
-        try:
-            if pattern.solver is None:
-                pattern.solver = _qdldl.Solver(self._upper, upper=True)
-            else:
-                pattern.solver.update(self._upper, upper=True)
-        except RuntimeError as exc:  # a zero pivot: "not quasi-definite"
-            pattern.solver = pattern.owner = None
-            raise NotPositiveDefiniteError(f"QDLDL: {exc} (a zero pivot: A is singular)") from None
+        pattern = (
+            _SharedPattern(a, self.backend)
+            if symbolic is None
+            else symbolic.shared_pattern(a, self.backend)
+        )
+        self._triangle = pattern.triangle(a)
+        pattern.refactor(self._triangle)
         pattern.owner = self
         self._shared = pattern
         self._factor = pattern.solver
-        if check_pd:
+        if check_pd and self.backend == "qdldl":
             negative = int(np.count_nonzero(~(self._factor.factors()[1] > 0.0)))
             if negative:
                 raise NotPositiveDefiniteError(f"{negative} pivots of the matrix are <= 0")
@@ -491,14 +585,16 @@ class SPDFactor:
             return self._factor.solve
         if self._shared is not None and self._shared.owner is not self:
             # the cache's factor of this pattern now holds another matrix: a copy of its own
-            self._factor = _qdldl.Solver(self._upper, upper=True)
+            self._factor = self._shared.new_solver(self._triangle)
             self._shared = None
         solve = self._factor.solve
+        if self.backend == "pardiso":
+            return solve
         return lambda b: solve(b) if b.ndim == 1 else np.column_stack([solve(c) for c in b.T])
 
     @property
     def order(self) -> NDArray | None:
-        """SuperLU's elimination order (class docstring); None for CHOLMOD and QDLDL."""
+        """SuperLU's elimination order (class docstring); None for the other backends."""
         if self.backend != "superlu":
             return None
         if self._perm is not None:

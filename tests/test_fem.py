@@ -121,20 +121,28 @@ def test_surface_displacement(single):
         single.surface_displacement([[0.0, 0.0]])
 
 
-@pytest.mark.parametrize("other", ["cholmod", "qdldl"])
+def _need(backend):
+    """Skip when *backend* is not available here."""
+    if backend == "pardiso":
+        if not linalg.HAVE_PARDISO:
+            pytest.skip("MKL's PARDISO is not loadable here (pip install mkl)")
+    elif backend != "superlu":
+        pytest.importorskip("sksparse.cholmod" if backend == "cholmod" else "qdldl")
+
+
+@pytest.mark.parametrize("other", ["cholmod", "qdldl", "pardiso"])
 def test_superlu_matches_the_other_backends(other):
-    pytest.importorskip("sksparse.cholmod" if other == "cholmod" else "qdldl")
+    _need(other)
     kw = dict(size=60.0, thickness=20.0, h=0.5, growth=2.0, mesh="tensor")
     a = FEBlock(solver="superlu", **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
     b = FEBlock(solver=other, **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
     assert np.allclose(a, b, rtol=1e-9)
 
 
-@pytest.mark.parametrize("backend", ["superlu", "cholmod", "qdldl"])
+@pytest.mark.parametrize("backend", ["superlu", "cholmod", "qdldl", "pardiso"])
 def test_spd_solver_detects_indefinite(backend):
     """Every backend refuses a matrix that is not positive definite (Sylvester's inertia)."""
-    if backend != "superlu":
-        pytest.importorskip("sksparse.cholmod" if backend == "cholmod" else "qdldl")
+    _need(backend)
     rng = np.random.default_rng(3)
     a = sp.random(200, 200, density=0.03, random_state=rng)
     a = (a + a.T).tocsc()
@@ -148,7 +156,8 @@ def test_spd_solver_detects_indefinite(backend):
     one_negative = (a - 0.5 * (lam[0] + lam[1]) * sp.identity(200)).tocsc()
     with pytest.raises(linalg.NotPositiveDefiniteError):
         linalg.factorize(one_negative, backend)
-    if backend != "cholmod":  # the linear material skips the test (CHOLMOD always makes it)
+    if backend not in ("cholmod", "pardiso"):  # the linear material skips the test
+        # (CHOLMOD's and PARDISO's Cholesky factorisations always make it)
         x = linalg.factorize(indefinite, backend, check_pd=False).solve(np.ones(200))
         assert np.allclose(indefinite @ x, 1.0)
 

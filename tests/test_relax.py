@@ -293,6 +293,140 @@ def test_auto_uses_superlu_for_small_systems_and_qdldl_above():
     assert linalg.factorize(a, "auto").backend == "qdldl"
 
 
+def _need_pardiso():
+    from cellase import linalg
+
+    if not linalg.HAVE_PARDISO:
+        pytest.skip("MKL's PARDISO is not loadable here (pip install mkl)")
+
+
+def test_pardiso_refactorises_a_pattern_in_place_and_stays_correct():
+    """PARDISO with a SymbolicCache: one analysis per pattern, kept through a refusal.
+
+    Solutions agree with SuperLU's; a factor whose pattern's solver was
+    refactorised by a later matrix still solves its own matrix; an
+    indefinite or singular matrix is refused whatever ``check_pd``, and the
+    pattern's analysis survives the refusal.
+    """
+    import scipy.sparse as sp
+
+    _need_pardiso()
+    from cellase.linalg import NotPositiveDefiniteError, SPDFactor, SymbolicCache
+
+    a = _held_network_hessian()
+    n = a.shape[0]
+    rng = np.random.default_rng(0)
+    b = rng.normal(size=n)
+    x = SPDFactor(a, "superlu").solve(b)
+    cache = SymbolicCache()
+    first = SPDFactor(a, "pardiso", symbolic=cache)
+    assert first.backend == "pardiso" and first.order is None and len(cache) == 1
+    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    a2 = (a + sp.diags(rng.uniform(0.1, 1.0, n))).tocsc()  # the same pattern, other values
+    second = SPDFactor(a2, "pardiso", symbolic=cache)
+    assert len(cache) == 1 and second._factor is first._factor  # refactorised in place
+    np.testing.assert_allclose(a2 @ second.solve(b), b, rtol=0, atol=1e-9 * np.abs(b).max())
+    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    assert first._factor is not second._factor  # the stale one refactorised a copy of its own
+    two = np.column_stack([b, 2.0 * b])
+    np.testing.assert_allclose(second.solve(two)[:, 1], 2.0 * second.solve(b), rtol=1e-12)
+    assert second.solve(two).shape == (n, 2)
+    lam = np.sort(sp.linalg.eigsh(a2, k=2, sigma=0, which="LM", return_eigenvectors=False))
+    indefinite = (a2 - lam.mean() * sp.identity(n)).tocsc()  # one eigenvalue below zero
+    for check_pd in (True, False):
+        with pytest.raises(NotPositiveDefiniteError, match="PARDISO: a zero or negative pivot"):
+            SPDFactor(indefinite, "pardiso", symbolic=cache, check_pd=check_pd)
+    analysed = second._factor
+    again = SPDFactor(a, "pardiso", symbolic=cache)
+    assert again._factor is analysed  # the analysis outlived the refusals
+    np.testing.assert_allclose(again.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    np.testing.assert_allclose(a2 @ second.solve(b), b, rtol=0, atol=1e-9 * np.abs(b).max())
+    order = SPDFactor(a, "superlu").order  # handed over, as Newton does: ignored but permuted
+    permuted = SPDFactor(a[order][:, order], "pardiso", perm=order, permuted=True)
+    np.testing.assert_allclose(permuted.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    singular = sp.csc_matrix(np.kron(np.ones((2, 2)), np.eye(50)))
+    with pytest.raises(NotPositiveDefiniteError, match="not positive definite"):
+        SPDFactor(singular, "pardiso", check_pd=False)
+
+
+def test_pardiso_solver_reads_the_upper_triangle_and_checks_its_pattern():
+    """PardisoSolver alone: the upper triangle only, missing diagonals as zeros, one pattern."""
+    import scipy.sparse as sp
+
+    _need_pardiso()
+    from cellase.pardiso import PardisoSolver, upper_csr
+
+    dense = np.array([[4.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 2.0]])
+    b = np.array([1.0, 2.0, 3.0])
+    lower_garbage = sp.csr_matrix(np.triu(dense) + np.tril(np.full((3, 3), 9.0), -1))
+    s = PardisoSolver(lower_garbage)  # the strict lower triangle is never read
+    np.testing.assert_allclose(s.solve(b), np.linalg.solve(dense, b), rtol=1e-12)
+    s.factor(sp.csr_matrix(2.0 * dense))
+    np.testing.assert_allclose(s.solve(b), np.linalg.solve(2.0 * dense, b), rtol=1e-12)
+    with pytest.raises(ParameterError, match="pattern is not the analysed one"):
+        s.factor(sp.csr_matrix(np.eye(3)))
+    with pytest.raises(ParameterError, match="square matrix"):
+        PardisoSolver(sp.csr_matrix(np.ones((2, 3))))
+    data, indptr, indices = upper_csr(sp.csr_matrix(np.array([[0.0, 1.0], [1.0, 0.0]])))
+    assert indptr.tolist() == [0, 2, 3] and indices.tolist() == [0, 1, 1]
+    assert data.tolist() == [0.0, 1.0, 0.0]  # the diagonal stored, as PARDISO needs
+    from cellase.linalg import NotPositiveDefiniteError, SPDFactor, _SharedPattern
+
+    gap = sp.csc_matrix(np.array([[0.0, 1.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.0, 3.0]]))
+    gap.eliminate_zeros()  # no (0, 0) entry at all: the pattern pads it
+    padded = _SharedPattern(gap, "pardiso").triangle(gap)
+    for got, want in zip(padded, upper_csr(gap), strict=True):
+        assert np.array_equal(got, want)
+    with pytest.raises(NotPositiveDefiniteError, match="not positive definite"):
+        SPDFactor(gap, "pardiso")
+
+
+def test_auto_picks_pardiso_from_its_size_on(monkeypatch):
+    """ "auto": PARDISO from PARDISO_MIN_SIZE unknowns on; without MKL, 'pardiso' is refused."""
+    _need_pardiso()
+    from cellase import linalg, pardiso
+
+    a = _held_network_hessian()
+    monkeypatch.setattr(linalg, "PARDISO_MIN_SIZE", a.shape[0])
+    assert linalg.auto_backend(a.shape[0]) == "pardiso"
+    assert linalg.factorize(a, "auto").backend == "pardiso"
+    assert (
+        linalg.factorize(a[:-2][:, :-2].tocsc(), "auto").backend
+        == linalg.auto_backend(a.shape[0] - 2)
+        != "pardiso"
+    )
+    monkeypatch.setattr(linalg, "HAVE_PARDISO", False)
+    monkeypatch.setattr(pardiso, "HAVE_PARDISO", False)
+    assert linalg.factorize(a, "auto").backend != "pardiso"
+    with pytest.raises(ParameterError, match="needs Intel MKL's libmkl_rt"):
+        linalg.factorize(a, "pardiso")
+
+
+def test_newton_on_pardiso_reaches_superlus_minimum_analysing_once(monkeypatch):
+    """Newton with PARDISO: SuperLU's minimum; one PARDISO analysis per pattern."""
+    _need_pardiso()
+    from cellase import linalg
+
+    made = []
+    real = linalg.PardisoSolver
+
+    def counting(*args, **kwargs):
+        made.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(linalg, "PardisoSolver", counting)
+    ends = {}
+    for solver in ("superlu", "pardiso"):
+        atoms = delaunay_network(seed=3, n=300, size=40.0, activation=0.9, hold_every=5)
+        atoms.calc = NetworkCalculator()
+        opt = Newton(atoms, norm="l2", solver=solver, localize=False)
+        assert opt.run(fmax=1e-10, steps=200)
+        ends[solver] = (atoms.positions.copy(), opt.n_factorizations)
+    np.testing.assert_allclose(ends["pardiso"][0], ends["superlu"][0], rtol=0, atol=1e-7)
+    assert ends["pardiso"][1] >= 4
+    assert len(made) <= len(opt._symbolic) < ends["pardiso"][1]  # reused, not re-analysed
+
+
 def test_newton_on_qdldl_reaches_superlus_minimum_reusing_its_analysis(monkeypatch):
     """Newton with QDLDL: the same minimum as with SuperLU; one QDLDL analysis per pattern."""
     pytest.importorskip("qdldl")

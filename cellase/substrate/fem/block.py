@@ -18,7 +18,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from ...checks import as_points, check_patch_size, check_positive
 from ...errors import GeometryError, ParameterError
-from ...linalg import HAVE_CHOLMOD, SymbolicCache, check_backend, factorize, resolve_backend
+from ...linalg import (
+    HAVE_CHOLMOD,
+    HAVE_PARDISO,
+    SymbolicCache,
+    check_backend,
+    factorize,
+    resolve_backend,
+)
 from ...loading import as_prestretch
 from ..analytic import C10, D1
 from ..base import BoundSubstrate, SubstrateModel
@@ -83,13 +90,14 @@ class FEBlock(SubstrateModel):
         centre of the FA bounding box).
     min_patch_nodes : int
         Fewest surface nodes a patch may hold (default 4).
-    solver : {"auto", "cholmod", "qdldl", "superlu"}
-        Sparse factorisation (:mod:`cellase.linalg`; auto: CHOLMOD when
-        scikit-sparse is importable, else SuperLU — not QDLDL, the networks'
-        default, which without supernodes factorises these 3-D tangents
-        2–3× slower than SuperLU; ``"splu"`` is accepted for
-        ``"superlu"``). Resolved when the block is bound
-        (:attr:`MeshInfo.solver`).
+    solver : {"auto", "cholmod", "qdldl", "pardiso", "superlu"}
+        Sparse factorisation (:mod:`cellase.linalg`; auto: PARDISO when MKL
+        is loadable, else CHOLMOD when scikit-sparse is importable, else
+        SuperLU — not QDLDL, the networks' default, which without supernodes
+        factorises these 3-D tangents 2–3× slower than SuperLU; PARDISO
+        refactorises them 6–14× faster than SuperLU, 63k DOFs in 0.9–1.3 s;
+        ``"splu"`` is accepted for ``"superlu"``). Resolved when the block is
+        bound (:attr:`MeshInfo.solver`).
     newton_tol : float
         Neo-Hookean: converged when every residual force component is below
         this [nN] (default 1e-8).
@@ -236,8 +244,8 @@ class FEBlockSubstrate(BoundSubstrate):
 
     def __init__(self, model: FEBlock, positions, orientations=None, area_strain=0.0):
         super().__init__(model, positions, orientations, area_strain)
-        # "auto" is CHOLMOD or SuperLU here, not QDLDL (class docstring of FEBlock: `solver`)
-        auto = "cholmod" if HAVE_CHOLMOD else "superlu"
+        # "auto" is PARDISO, CHOLMOD or SuperLU here, not QDLDL (FEBlock's docstring: `solver`)
+        auto = "pardiso" if HAVE_PARDISO else "cholmod" if HAVE_CHOLMOD else "superlu"
         self._backend = auto if model.solver == "auto" else resolve_backend(model.solver)
         ext_lo, ext_hi = self._frame()
         t0 = time.perf_counter()
