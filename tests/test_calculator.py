@@ -196,3 +196,45 @@ def test_a_zero_length_bond_is_refused():
     atoms.calc = NetworkCalculator()
     with pytest.raises(TopologyError, match=r"bond 1 \(atoms 1-2\) has zero length"):
         atoms.get_potential_energy()
+
+
+def test_hessian_pattern_assembles_what_coo_summation_gives():
+    """HessianPattern's one-bincount assembly: the matrix COO summation gives, sorted CSR.
+
+    Random bonds, repeated pairs and both orientations of a pair included;
+    every 2×2 block entry is in the pattern (explicit zeros kept).
+    """
+    import scipy.sparse as sp
+
+    from cellase.calculators.network import HessianPattern
+
+    rng = np.random.default_rng(7)
+    n = 40
+    i, j = rng.integers(0, n, 300), rng.integers(0, n, 300)
+    i, j = i[i != j], j[i != j]
+    i[:5], j[:5] = j[5:10], i[5:10]  # a pair in both orientations
+    k = rng.normal(size=(len(i), 2, 2))
+    h = HessianPattern(i, j, n).assemble(k)
+    rows, cols, vals = [], [], []
+    for a, b, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
+        for c in range(2):
+            for d in range(2):
+                rows.append(2 * a + c)
+                cols.append(2 * b + d)
+                vals.append(sign * k[:, c, d])
+    ref = sp.coo_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=h.shape
+    ).tocsr()
+    ref.sum_duplicates()
+    assert h.has_sorted_indices
+    np.testing.assert_allclose(h.toarray(), ref.toarray(), rtol=0, atol=1e-12)
+    blocks = {
+        (2 * a + c, 2 * b + d)
+        for a, b in zip(np.r_[i, j, i, j], np.r_[i, j, j, i], strict=True)
+        for c in range(2)
+        for d in range(2)
+    }
+    stored = {
+        (r, cc) for r in range(h.shape[0]) for cc in h.indices[h.indptr[r] : h.indptr[r + 1]]
+    }
+    assert stored == blocks and h.nnz == len(blocks)

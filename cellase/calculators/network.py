@@ -53,22 +53,34 @@ class HessianPattern:
     """
 
     def __init__(self, i: NDArray, j: NDArray, n_atoms: int):
-        n2 = 2 * n_atoms
+        n, n2, m = int(n_atoms), 2 * int(n_atoms), len(i)
+        # node pairs of each bond's four 2×2 blocks: (i,i) +k, (j,j) +k, (i,j) −k, (j,i) −k;
+        # the DOF pattern is the node pattern with every pair expanded to its 2×2 block, so
+        # the sort is over 4 keys per bond instead of 16 (a 2,000-cell monolayer: 3 s, not 14 s)
+        a = np.concatenate([i, j, i, j]).astype(np.int64)
+        b = np.concatenate([i, j, j, i]).astype(np.int64)
+        pairs, pair_of = np.unique(a * n + b, return_inverse=True)
+        row_node, col_node = pairs // n, pairs % n
+        degree = np.bincount(row_node, minlength=n)  # stored pairs per node row
+        first = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(degree, out=first[1:])
+        # DOF row 2a + c holds columns 2b, 2b + 1 of every pair (a, b), b ascending:
+        # entry (a, b, c, c') sits at 4 first[a] + 2 c degree[a] + 2 (pair − first[a]) + c'
+        base = 4 * first[row_node] + 2 * (np.arange(len(pairs)) - first[row_node])
         c = np.arange(2)
-        # rows/cols of the four 2×2 blocks of each bond: (i,i) +k, (j,j) +k, (i,j) −k, (j,i) −k
-        keys = []
-        for a, b in ((i, i), (j, j), (i, j), (j, i)):
-            rows = (2 * a[:, None, None] + c[None, :, None]).repeat(2, axis=2)
-            cols = (2 * b[:, None, None] + c[None, None, :]).repeat(2, axis=1)
-            keys.append((rows.astype(np.int64) * n2 + cols).ravel())
-        unique, self._slot = np.unique(np.concatenate(keys), return_inverse=True)
-        rows = unique // n2
-        self.indices = (unique % n2).astype(np.int32 if n2 < 2**31 else np.int64)
-        self.indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n2))]).astype(
-            self.indices.dtype
+        offset = 2 * c[None, :, None] * degree[row_node][:, None, None] + c[None, None, :]
+        where = base[:, None, None] + offset  # (pairs, c, c')
+        dtype = np.int32 if n2 < 2**31 else np.int64
+        self.indices = np.empty(4 * len(pairs), dtype=dtype)
+        self.indices[where.ravel()] = (
+            (2 * col_node[:, None, None] + c[None, None, :]).repeat(2, axis=1).ravel()
         )
+        self.indptr = np.zeros(n2 + 1, dtype=dtype)
+        np.cumsum(np.repeat(2 * degree, 2), out=self.indptr[1:])
+        # slot of each bond's 16 entries, in the order assemble() lays out its values
+        self._slot = where[pair_of.reshape(4, m)].ravel()
         self.shape = (n2, n2)
-        self.n_bonds = len(i)
+        self.n_bonds = m
 
     def assemble(self, k: NDArray) -> sp.csr_matrix:
         """The Hessian from per-bond 2×2 stiffness blocks ``k`` (m, 2, 2) [nN/µm]."""
