@@ -107,7 +107,12 @@ def one(
         ok = opt.run(fmax=1e-3, steps=2000)
         out.update(
             strain=strain,
-            solver=opt.solver,
+            # "auto" picks by size: name what factorised the global systems
+            solver=(
+                f"auto: {linalg.auto_backend(2 * int(np.count_nonzero(~work.arrays['fa'])))}"
+                if solver == "auto"
+                else opt.solver
+            ),
             localize=localize,
             relax_s=time.perf_counter() - t0,
             relax_cpu_s=time.process_time() - c0,
@@ -189,7 +194,7 @@ def main() -> None:
     ap.add_argument("--cells", type=int, default=None, help="scale mode: one monolayer of N cells")
     ap.add_argument("--strains", default="0", help="scale mode: area strains, comma-separated")
     ap.add_argument(
-        "--solver", default="amg", help="scale mode: Newton's solvers, comma-separated (amg)"
+        "--solver", default="auto", help="scale mode: Newton's solvers, comma-separated (auto)"
     )
     ap.add_argument(
         "--amg-min-size", type=int, default=None, help="scale mode: linalg.AMG_MIN_SIZE"

@@ -13,8 +13,8 @@ block (:mod:`cellase.substrate.fem`). One vocabulary of backends:
     QDLDL refactorises network Hessians faster than CHOLMOD too (a cell's:
     1.6 ms against 2.1 ms simplicial and 7.3 ms supernodal; a 50-cell
     monolayer's: 116 against 199 and 412 ms; ``benchmarks/README.md``). The
-    FE block's 3-D tangents are another matter: there ``"auto"`` is CHOLMOD
-    or SuperLU (:class:`~cellase.substrate.FEBlock`).
+    FE block's 3-D tangents are another matter: there ``"auto"`` is PARDISO,
+    CHOLMOD or SuperLU (:class:`~cellase.substrate.FEBlock`).
 ``"cholmod"``
     scikit-sparse's CHOLMOD Cholesky factorisation; it finds a matrix that
     is not positive definite while factorising it (the supernodal LLᵀ fails

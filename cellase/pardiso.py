@@ -19,7 +19,9 @@ stops it at a non-positive pivot, so every factorisation is also the
 inertia test (as CHOLMOD's supernodal mode). The ordering and symbolic
 factorisation (PARDISO's phase 11) are done once per sparsity pattern; each
 later matrix of the pattern only refactorises (phase 22). MKL's threads
-follow ``MKL_NUM_THREADS`` (all cores by default).
+follow ``MKL_NUM_THREADS`` (all cores by default); the results do not: PARDISO
+runs in its reproducible mode, so the same matrix gives bitwise the same
+solution in every run (same seed, same result).
 
 Examples
 --------
@@ -70,6 +72,12 @@ _ERRORS = {
 }
 _MTYPE_SPD = 2  # real symmetric positive definite
 _INT = np.int32  # MKL's LP64 interface (set explicitly below)
+# PARDISO's conditional numerical reproducibility: the work split as for this many
+# threads, whatever the threads, so that the same matrix gives bitwise the same
+# solution in every run (without it, solutions of a 666k-DOF Hessian differed by
+# 4e-16 from run to run; with it they agree bitwise across processes, with 1 or 2
+# threads; solves cost ~4x more: 0.12 s against 0.03 s there, factorisations the same)
+_CNR_THREADS = 2
 _INT_MAX = np.iinfo(_INT).max
 
 
@@ -220,6 +228,7 @@ class PardisoSolver:
         self._iparm[0] = 1  # the settings below, not PARDISO's defaults
         self._iparm[1] = 3  # ordering: METIS' nested dissection, in parallel
         self._iparm[7] = 0  # no iterative refinement (it does not improve these solves)
+        self._iparm[33] = _CNR_THREADS  # bitwise the same result run after run
         self._iparm[34] = 1  # 0-based indices
         self._finalizer = weakref.finalize(self, _release, self._pt, self._iparm, self.n)
         self._data = np.zeros(0)

@@ -381,6 +381,28 @@ def test_pardiso_solver_reads_the_upper_triangle_and_checks_its_pattern():
         SPDFactor(gap, "pardiso")
 
 
+def test_pardiso_gives_bitwise_the_same_solution_every_time():
+    """Same matrix, same solution to the last bit (PARDISO's reproducible mode).
+
+    Without it, solutions of this 250k-DOF system differed by ~1e-15 in some
+    of four repeats (threads split the factorisation differently).
+    """
+    import scipy.sparse as sp
+
+    _need_pardiso()
+    from cellase.pardiso import PardisoSolver
+
+    m = 500
+    lap = sp.diags([-np.ones(m - 1), 2.0 * np.ones(m), -np.ones(m - 1)], [-1, 0, 1])
+    rng = np.random.default_rng(1)
+    a = (sp.kronsum(lap, lap) + sp.diags(rng.uniform(0.01, 0.1, m * m))).tocsc()
+    b = rng.standard_normal(m * m)
+    first = PardisoSolver(a).solve(b)
+    np.testing.assert_allclose(a @ first, b, rtol=0, atol=1e-10)
+    for _ in range(3):
+        assert np.array_equal(PardisoSolver(a).solve(b), first)
+
+
 def test_auto_picks_pardiso_from_its_size_on(monkeypatch):
     """ "auto": PARDISO from PARDISO_MIN_SIZE unknowns on; without MKL, 'pardiso' is refused."""
     _need_pardiso()
