@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from .errors import NotPositiveDefiniteError, ParameterError
+from .errors import NotPositiveDefiniteError, ParameterError, missing_backend
 
 try:  # optional: the iterative backend
     import pyamg as _pyamg
@@ -60,10 +60,7 @@ def require_pyamg(name: str, what: str = "solver") -> None:
     >>> require_pyamg("amg") if HAVE_PYAMG else None
     """
     if not HAVE_PYAMG:
-        raise ParameterError(
-            f"{what} = {name!r} needs pyamg, which is not importable (pip install pyamg); "
-            "valid here: 'auto', 'superlu'"
-        )
+        raise missing_backend(what, name, "pyamg, which is not importable", "pip install pyamg")
 
 
 #: pyamg's smoothed aggregation as the ``"amg"`` backend builds it: 2 × 2

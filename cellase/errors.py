@@ -16,6 +16,19 @@ class ParameterError(CellaseError, ValueError):
     """A parameter value is out of range, of the wrong type, or NaN."""
 
 
+def missing_backend(what: str, name: str, needs: str, install: str) -> ParameterError:
+    """The error for a backend asked for whose package or library is missing.
+
+    Examples
+    --------
+    >>> print(missing_backend("solver", "amg", "pyamg", "pip install pyamg"))
+    solver = 'amg' needs pyamg (pip install pyamg); valid here: 'auto', 'superlu'
+    """
+    return ParameterError(
+        f"{what} = {name!r} needs {needs} ({install}); valid here: 'auto', 'superlu'"
+    )
+
+
 class UnknownParameterError(CellaseError, KeyError):
     """An input names a parameter that does not exist."""
 

@@ -100,7 +100,7 @@ from .amg import (
     require_pyamg,
     reset_amg_counters,
 )
-from .errors import NotPositiveDefiniteError, ParameterError
+from .errors import NotPositiveDefiniteError, ParameterError, missing_backend
 from .pardiso import HAVE_PARDISO, PardisoSolver, require_pardiso
 
 __all__ = [
@@ -236,15 +236,11 @@ def resolve_backend(name: str = "auto", what: str = "solver") -> str:
     if canonical == "auto":
         return _auto_backend()
     if canonical == "cholmod" and not HAVE_CHOLMOD:
-        raise ParameterError(
-            f"{what} = {name!r} needs scikit-sparse, which is not importable; "
-            "valid here: 'auto', 'superlu'"
+        raise missing_backend(
+            what, name, "scikit-sparse, which is not importable", "see the README: Factorisations"
         )
     if canonical == "qdldl" and not HAVE_QDLDL:
-        raise ParameterError(
-            f"{what} = {name!r} needs qdldl, which is not importable (pip install qdldl); "
-            "valid here: 'auto', 'superlu'"
-        )
+        raise missing_backend(what, name, "qdldl, which is not importable", "pip install qdldl")
     if canonical == "amg":
         require_pyamg(name, what)
     if canonical == "pardiso":

@@ -50,7 +50,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from .errors import NotPositiveDefiniteError, ParameterError
+from .errors import NotPositiveDefiniteError, ParameterError, missing_backend
 
 __all__ = ["HAVE_PARDISO", "PardisoSolver", "require_pardiso"]
 
@@ -121,10 +121,11 @@ def require_pardiso(name: str, what: str = "solver") -> None:
     >>> require_pardiso("pardiso") if HAVE_PARDISO else None
     """
     if not HAVE_PARDISO:
-        raise ParameterError(
-            f"{what} = {name!r} needs Intel MKL's libmkl_rt, which was not found "
-            "(pip install mkl, or set CELLASE_MKL_RT to the library's path); "
-            "valid here: 'auto', 'qdldl', 'superlu'"
+        raise missing_backend(
+            what,
+            name,
+            "Intel MKL's libmkl_rt, which was not found",
+            "pip install mkl, or set CELLASE_MKL_RT to the library's path",
         )
 
 

@@ -230,6 +230,42 @@ def _held_network_hessian(seed: int = 3, n: int = 300, scale: float = 1.0):
     return (scale * h[free][:, free] + 1e-8 * sp.identity(len(free))).tocsc()
 
 
+def _shared_pattern_reuse(backend: str):
+    """What QDLDL and PARDISO share with a SymbolicCache, checked; the pieces returned.
+
+    Solutions agree with SuperLU's; a second matrix of the pattern
+    refactorises the cache's solver in place; the first factor, now stale,
+    still solves its own matrix (a copy of its own); 2-D right-hand sides.
+    Returns ``(a, a2, b, x, cache, second, indefinite)``: x solves ``a x =
+    b``, a2 has a's pattern, indefinite one eigenvalue below zero.
+    """
+    import scipy.sparse as sp
+
+    from cellase.linalg import SPDFactor, SymbolicCache
+
+    a = _held_network_hessian()
+    n = a.shape[0]
+    rng = np.random.default_rng(0)
+    b = rng.normal(size=n)
+    x = SPDFactor(a, "superlu").solve(b)
+    cache = SymbolicCache()
+    first = SPDFactor(a, backend, symbolic=cache)
+    assert first.backend == backend and first.order is None and len(cache) == 1
+    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    a2 = (a + sp.diags(rng.uniform(0.1, 1.0, n))).tocsc()  # the same pattern, other values
+    second = SPDFactor(a2, backend, symbolic=cache)
+    assert len(cache) == 1 and second._factor is first._factor  # refactorised in place
+    np.testing.assert_allclose(a2 @ second.solve(b), b, rtol=0, atol=1e-9 * np.abs(b).max())
+    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
+    assert first._factor is not second._factor  # the stale one refactorised a copy of its own
+    two = np.column_stack([b, 2.0 * b])
+    np.testing.assert_allclose(second.solve(two)[:, 1], 2.0 * second.solve(b), rtol=1e-12)
+    assert second.solve(two).shape == (n, 2)
+    lam = np.sort(sp.linalg.eigsh(a2, k=2, sigma=0, which="LM", return_eigenvectors=False))
+    indefinite = (a2 - lam.mean() * sp.identity(n)).tocsc()  # one eigenvalue below zero
+    return a, a2, b, x, cache, second, indefinite
+
+
 def test_qdldl_refactorises_a_pattern_in_place_and_stays_correct():
     """QDLDL with a SymbolicCache: one solver per pattern, refactorised; old factors still exact.
 
@@ -243,26 +279,8 @@ def test_qdldl_refactorises_a_pattern_in_place_and_stays_correct():
     pytest.importorskip("qdldl")
     from cellase.linalg import QDLDL_MIN_SIZE, NotPositiveDefiniteError, SPDFactor, SymbolicCache
 
-    a = _held_network_hessian()
-    n = a.shape[0]
-    assert n >= QDLDL_MIN_SIZE
-    rng = np.random.default_rng(0)
-    b = rng.normal(size=n)
-    x = SPDFactor(a, "superlu").solve(b)
-    cache = SymbolicCache()
-    first = SPDFactor(a, "qdldl", symbolic=cache)
-    assert first.backend == "qdldl" and first.order is None and len(cache) == 1
-    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
-    a2 = (a + sp.diags(rng.uniform(0.1, 1.0, n))).tocsc()  # the same pattern, other values
-    second = SPDFactor(a2, "qdldl", symbolic=cache)
-    assert len(cache) == 1 and second._factor is first._factor  # refactorised in place
-    np.testing.assert_allclose(a2 @ second.solve(b), b, rtol=0, atol=1e-9 * np.abs(b).max())
-    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
-    assert first._factor is not second._factor  # the stale one refactorised a copy of its own
-    two = np.column_stack([b, 2.0 * b])
-    np.testing.assert_allclose(second.solve(two)[:, 1], 2.0 * second.solve(b), rtol=1e-12)
-    lam = np.sort(sp.linalg.eigsh(a2, k=2, sigma=0, which="LM", return_eigenvectors=False))
-    indefinite = (a2 - lam.mean() * sp.identity(n)).tocsc()  # one eigenvalue below zero
+    assert _held_network_hessian().shape[0] >= QDLDL_MIN_SIZE
+    a, a2, b, x, cache, second, indefinite = _shared_pattern_reuse("qdldl")
     with pytest.raises(NotPositiveDefiniteError, match="1 pivots of the matrix are <= 0"):
         SPDFactor(indefinite, "qdldl", symbolic=cache)
     y = SPDFactor(indefinite, "qdldl", symbolic=cache, check_pd=False).solve(b)
@@ -311,28 +329,9 @@ def test_pardiso_refactorises_a_pattern_in_place_and_stays_correct():
     import scipy.sparse as sp
 
     _need_pardiso()
-    from cellase.linalg import NotPositiveDefiniteError, SPDFactor, SymbolicCache
+    from cellase.linalg import NotPositiveDefiniteError, SPDFactor
 
-    a = _held_network_hessian()
-    n = a.shape[0]
-    rng = np.random.default_rng(0)
-    b = rng.normal(size=n)
-    x = SPDFactor(a, "superlu").solve(b)
-    cache = SymbolicCache()
-    first = SPDFactor(a, "pardiso", symbolic=cache)
-    assert first.backend == "pardiso" and first.order is None and len(cache) == 1
-    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
-    a2 = (a + sp.diags(rng.uniform(0.1, 1.0, n))).tocsc()  # the same pattern, other values
-    second = SPDFactor(a2, "pardiso", symbolic=cache)
-    assert len(cache) == 1 and second._factor is first._factor  # refactorised in place
-    np.testing.assert_allclose(a2 @ second.solve(b), b, rtol=0, atol=1e-9 * np.abs(b).max())
-    np.testing.assert_allclose(first.solve(b), x, rtol=1e-9, atol=1e-12 * np.abs(x).max())
-    assert first._factor is not second._factor  # the stale one refactorised a copy of its own
-    two = np.column_stack([b, 2.0 * b])
-    np.testing.assert_allclose(second.solve(two)[:, 1], 2.0 * second.solve(b), rtol=1e-12)
-    assert second.solve(two).shape == (n, 2)
-    lam = np.sort(sp.linalg.eigsh(a2, k=2, sigma=0, which="LM", return_eigenvectors=False))
-    indefinite = (a2 - lam.mean() * sp.identity(n)).tocsc()  # one eigenvalue below zero
+    a, a2, b, x, cache, second, indefinite = _shared_pattern_reuse("pardiso")
     for check_pd in (True, False):
         with pytest.raises(NotPositiveDefiniteError, match="PARDISO: a zero or negative pivot"):
             SPDFactor(indefinite, "pardiso", symbolic=cache, check_pd=check_pd)
@@ -424,56 +423,41 @@ def test_auto_picks_pardiso_from_its_size_on(monkeypatch):
         linalg.factorize(a, "pardiso")
 
 
-def test_newton_on_pardiso_reaches_superlus_minimum_analysing_once(monkeypatch):
-    """Newton with PARDISO: SuperLU's minimum; one PARDISO analysis per pattern."""
-    _need_pardiso()
+@pytest.mark.parametrize("backend", ["qdldl", "pardiso"])
+def test_newton_reaches_superlus_minimum_analysing_once_per_pattern(monkeypatch, backend):
+    """Newton with QDLDL or PARDISO: SuperLU's minimum; one analysis per sparsity pattern."""
     from cellase import linalg
 
+    if backend == "pardiso":
+        _need_pardiso()
     made = []
-    real = linalg.PardisoSolver
 
-    def counting(*args, **kwargs):
-        made.append(1)
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(linalg, "PardisoSolver", counting)
-    ends = {}
-    for solver in ("superlu", "pardiso"):
-        atoms = delaunay_network(seed=3, n=300, size=40.0, activation=0.9, hold_every=5)
-        atoms.calc = NetworkCalculator()
-        opt = Newton(atoms, norm="l2", solver=solver, localize=False)
-        assert opt.run(fmax=1e-10, steps=200)
-        ends[solver] = (atoms.positions.copy(), opt.n_factorizations)
-    np.testing.assert_allclose(ends["pardiso"][0], ends["superlu"][0], rtol=0, atol=1e-7)
-    assert ends["pardiso"][1] >= 4
-    assert len(made) <= len(opt._symbolic) < ends["pardiso"][1]  # reused, not re-analysed
-
-
-def test_newton_on_qdldl_reaches_superlus_minimum_reusing_its_analysis(monkeypatch):
-    """Newton with QDLDL: the same minimum as with SuperLU; one QDLDL analysis per pattern."""
-    pytest.importorskip("qdldl")
-    from cellase import linalg
-
-    made = []
-    real = linalg._qdldl.Solver
-
-    class Counting:
-        @staticmethod
-        def Solver(*args, **kwargs):  # noqa: N802 - qdldl's spelling
+    def counting(make):
+        def made_one(*args, **kwargs):
             made.append(1)
-            return real(*args, **kwargs)
+            return make(*args, **kwargs)
 
-    monkeypatch.setattr(linalg, "_qdldl", Counting)
+        return made_one
+
+    if backend == "qdldl":
+        pytest.importorskip("qdldl")
+
+        class Counting:
+            Solver = staticmethod(counting(linalg._qdldl.Solver))
+
+        monkeypatch.setattr(linalg, "_qdldl", Counting)
+    else:
+        monkeypatch.setattr(linalg, "PardisoSolver", counting(linalg.PardisoSolver))
     ends = {}
-    for solver in ("superlu", "qdldl"):
+    for solver in ("superlu", backend):
         atoms = delaunay_network(seed=3, n=300, size=40.0, activation=0.9, hold_every=5)
         atoms.calc = NetworkCalculator()
         opt = Newton(atoms, norm="l2", solver=solver, localize=False)
         assert opt.run(fmax=1e-10, steps=200)
         ends[solver] = (atoms.positions.copy(), opt.n_factorizations)
-    np.testing.assert_allclose(ends["qdldl"][0], ends["superlu"][0], rtol=0, atol=1e-7)
-    assert ends["qdldl"][1] >= 4
-    assert len(made) <= len(opt._symbolic) < ends["qdldl"][1]  # reused, not re-analysed
+    np.testing.assert_allclose(ends[backend][0], ends["superlu"][0], rtol=0, atol=1e-7)
+    assert ends[backend][1] >= 4
+    assert 1 <= len(made) <= len(opt._symbolic) < ends[backend][1]  # reused, not re-analysed
 
 
 def test_newton_gathers_its_free_block_once_per_pattern(cell):
