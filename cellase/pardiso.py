@@ -1,10 +1,10 @@
 """The ``"pardiso"`` backend of :mod:`cellase.linalg`: Intel MKL's PARDISO through ctypes.
 
 PARDISO is a supernodal sparse direct solver with a nested-dissection
-ordering (METIS) and threads. On the Newton Hessians of large monolayers it
+ordering (METIS). On the Newton Hessians of large monolayers it
 refactorises ~10× faster than QDLDL, whose scalar up-looking ``L D Lᵀ``
 cannot use BLAS on the large dense fronts of a 10 mm² network (2,000
-cells, 6.6 M free DOFs: 6.4 s against 42 s a refactorisation on 2 cores;
+cells, 6.6 M free DOFs: 6 s against 42–50 s a refactorisation;
 ``benchmarks/README.md``); on a single cell's Hessian QDLDL is faster.
 :func:`cellase.linalg.factorize` uses it through :class:`PardisoSolver`.
 
@@ -18,10 +18,10 @@ The factorisation is PARDISO's real symmetric positive-definite one
 stops it at a non-positive pivot, so every factorisation is also the
 inertia test (as CHOLMOD's supernodal mode). The ordering and symbolic
 factorisation (PARDISO's phase 11) are done once per sparsity pattern; each
-later matrix of the pattern only refactorises (phase 22). MKL's threads
-follow ``MKL_NUM_THREADS`` (all cores by default); the results do not: PARDISO
-runs in its reproducible mode, so the same matrix gives bitwise the same
-solution in every run (same seed, same result).
+later matrix of the pattern only refactorises (phase 22). MKL runs
+sequentially (its threading layer is set so, below: one core, no OpenMP
+runtime in the process), so the same matrix gives bitwise the same solution
+in every run (same seed, same result).
 
 Examples
 --------
@@ -72,12 +72,6 @@ _ERRORS = {
 }
 _MTYPE_SPD = 2  # real symmetric positive definite
 _INT = np.int32  # MKL's LP64 interface (set explicitly below)
-# PARDISO's conditional numerical reproducibility: the work split as for this many
-# threads, whatever the threads, so that the same matrix gives bitwise the same
-# solution in every run (without it, solutions of a 666k-DOF Hessian differed by
-# 4e-16 from run to run; with it they agree bitwise across processes, with 1 or 2
-# threads; solves cost ~4x more: 0.12 s against 0.03 s there, factorisations the same)
-_CNR_THREADS = 2
 _INT_MAX = np.iinfo(_INT).max
 
 
@@ -102,8 +96,15 @@ def _load():
         lib.pardiso.restype = None
         lib.pardisoinit.restype = None
         lib.MKL_Set_Interface_Layer.restype = ctypes.c_int
+        lib.MKL_Set_Threading_Layer.restype = ctypes.c_int
     except (OSError, AttributeError):  # pragma: no cover - a broken or foreign library
         return None
+    # sequential: no Intel OpenMP runtime in the process. With it, PARDISO twice failed
+    # inside its OpenMP regions in the test suite (a spin that never ended in the
+    # parallel METIS, a segmentation fault in the analysis) after other tests had run
+    # in the same process (GNU OpenMP users among them); sequential is also bitwise
+    # reproducible run after run
+    lib.MKL_Set_Threading_Layer(1)
     lib.MKL_Set_Interface_Layer(0)  # LP64: 32-bit integers, whatever MKL_INTERFACE_LAYER says
     return lib
 
@@ -227,9 +228,8 @@ class PardisoSolver:
         mtype = ctypes.byref(ctypes.c_int32(_MTYPE_SPD))
         _LIB.pardisoinit(self._pt.ctypes, mtype, self._iparm.ctypes)
         self._iparm[0] = 1  # the settings below, not PARDISO's defaults
-        self._iparm[1] = 3  # ordering: METIS' nested dissection, in parallel
+        self._iparm[1] = 2  # ordering: METIS' nested dissection
         self._iparm[7] = 0  # no iterative refinement (it does not improve these solves)
-        self._iparm[33] = _CNR_THREADS  # bitwise the same result run after run
         self._iparm[34] = 1  # 0-based indices
         self._finalizer = weakref.finalize(self, _release, self._pt, self._iparm, self.n)
         self._data = np.zeros(0)
