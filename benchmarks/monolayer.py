@@ -105,20 +105,17 @@ def one(
         linalg.reset_amg_counters()
         t0, c0 = time.perf_counter(), time.process_time()
         ok = opt.run(fmax=1e-3, steps=2000)
+        free_dofs = int(2 * np.count_nonzero(~work.arrays["fa"]))
         out.update(
             strain=strain,
             # "auto" picks by size: name what factorised the global systems
-            solver=(
-                f"auto: {linalg.auto_backend(2 * int(np.count_nonzero(~work.arrays['fa'])))}"
-                if solver == "auto"
-                else opt.solver
-            ),
+            solver=f"auto: {linalg.auto_backend(free_dofs)}" if solver == "auto" else opt.solver,
             localize=localize,
             relax_s=time.perf_counter() - t0,
             relax_cpu_s=time.process_time() - c0,
             converged=bool(ok),
             residual=float(np.linalg.norm(work.get_forces()[:, :2])),
-            free_dofs=int(2 * np.count_nonzero(~work.arrays["fa"])),
+            free_dofs=free_dofs,
             n_iter=opt.nsteps,
             n_local_steps=opt.n_local_steps,
             n_local_iterations=opt.n_local_iterations,

@@ -101,7 +101,7 @@ from .amg import (
     reset_amg_counters,
 )
 from .errors import NotPositiveDefiniteError, ParameterError, missing_backend
-from .pardiso import HAVE_PARDISO, PardisoSolver, require_pardiso
+from .pardiso import HAVE_PARDISO, PardisoSolver, require_pardiso, upper_csr_map
 
 __all__ = [
     "AMG_MIN_SIZE",
@@ -292,25 +292,15 @@ class _SharedPattern:
         n = a.shape[0]
         self.backend = backend
         self.pattern = (a.indptr.copy(), a.indices.copy())
-        cols = np.repeat(np.arange(n, dtype=a.indices.dtype), np.diff(a.indptr))
-        keep = a.indices <= cols if backend == "qdldl" else a.indices >= cols
-        self.take = np.flatnonzero(keep)
-        rows, owners = a.indices[self.take], cols[self.take]
-        self.pad = False
         if backend == "pardiso":
-            stored = np.zeros(n, dtype=bool)
-            stored[rows[rows == owners]] = True
-            missing = np.flatnonzero(~stored)
-            if len(missing):  # point at a zero appended to the data (values())
-                self.pad = True
-                take = np.concatenate([self.take, np.full(len(missing), a.nnz)])
-                rows = np.concatenate([rows, missing.astype(rows.dtype)])
-                owners = np.concatenate([owners, missing.astype(owners.dtype)])
-                order = np.lexsort((rows, owners))
-                self.take, rows, owners = take[order], rows[order], owners[order]
-        self.indices = rows
-        self.indptr = np.zeros(n + 1, dtype=a.indptr.dtype)
-        np.cumsum(np.bincount(owners, minlength=n), out=self.indptr[1:])
+            self.take, self.indptr, self.indices = upper_csr_map(a)
+        else:  # QDLDL: the upper triangle in CSC
+            cols = np.repeat(np.arange(n, dtype=a.indices.dtype), np.diff(a.indptr))
+            self.take = np.flatnonzero(a.indices <= cols)
+            self.indices = a.indices[self.take]
+            self.indptr = np.zeros(n + 1, dtype=a.indptr.dtype)
+            np.cumsum(np.bincount(cols[self.take], minlength=n), out=self.indptr[1:])
+        self.pad = bool(len(self.take)) and int(self.take.max()) == a.nnz  # an appended zero
         self.solver: Any = None
         self.owner: SPDFactor | None = None
 
@@ -363,7 +353,7 @@ class _SharedPattern:
 
 
 class SymbolicCache:
-    """Symbolic factorisations kept per sparsity pattern and reused (CHOLMOD and QDLDL).
+    """Symbolic factorisations kept per sparsity pattern and reused (CHOLMOD, QDLDL, PARDISO).
 
     The symbolic analysis (fill-reducing ordering, elimination tree) costs
     about a quarter of a CHOLMOD factorisation of a FE tangent and three
@@ -372,7 +362,8 @@ class SymbolicCache:
     recently added patterns are kept (the oldest is dropped). SuperLU ignores
     the cache.
 
-    QDLDL keeps its symbolic analysis inside its numeric factor, so the cache
+    QDLDL and PARDISO keep their symbolic analyses inside their numeric
+    factors (PARDISO's handle), so the cache
     holds one factor per pattern, refactorised by the next matrix of that
     pattern: a factor still in use after that stays correct (it refactorises
     a copy of its own matrix on its next solve, at the cost of a

@@ -393,13 +393,16 @@ class Newton(Optimizer):
     norm : {"max", "l2"}
         Convergence test of ``run(fmax)``: ASE's largest per-atom force
         (default) or the 2-norm of all free forces (LAMMPS' ``ftol``).
-    solver : {"auto", "cholmod", "qdldl", "superlu", "amg"}
+    solver : {"auto", "cholmod", "qdldl", "pardiso", "superlu", "amg"}
         Sparse solver (:mod:`cellase.linalg`; ``"splu"`` is accepted for
-        ``"superlu"``); "auto" uses QDLDL (SciPy's SuperLU on systems
-        below :data:`cellase.linalg.QDLDL_MIN_SIZE` unknowns, such as most
-        patches of the local refinement; CHOLMOD or SuperLU where qdldl is
-        not installed). The ordering and elimination tree
-        of each Hessian pattern are kept (:class:`cellase.linalg.SymbolicCache`)
+        ``"superlu"``); "auto" picks by the system's size
+        (:func:`cellase.linalg.auto_backend`): QDLDL, SciPy's SuperLU below
+        :data:`cellase.linalg.QDLDL_MIN_SIZE` unknowns (most patches of the
+        local refinement), MKL's PARDISO from
+        :data:`cellase.linalg.PARDISO_MIN_SIZE` on where MKL is installed
+        (large monolayers); CHOLMOD or SuperLU where qdldl is not installed.
+        The ordering and elimination tree of each Hessian pattern are kept
+        (:class:`cellase.linalg.SymbolicCache`)
         and only the numeric factorisation is redone. ``"amg"``: CG preconditioned by
         algebraic multigrid on systems of at least
         :data:`cellase.linalg.AMG_MIN_SIZE` unknowns (monolayers of
@@ -428,10 +431,9 @@ class Newton(Optimizer):
     Attributes
     ----------
     solver : str
-        The sparse backend used, ``"cholmod"``, ``"qdldl"``, ``"superlu"`` or
-        ``"amg"`` (with ``"auto"``, systems below
-        :data:`cellase.linalg.QDLDL_MIN_SIZE` unknowns are factorised by
-        SuperLU whatever it says).
+        The sparse backend used, ``"cholmod"``, ``"qdldl"``, ``"pardiso"``,
+        ``"superlu"`` or ``"amg"`` (with ``"auto"``, each system is factorised
+        by :func:`cellase.linalg.auto_backend` of its size, whatever it says).
     n_factorizations : int
         Sparse factorisations (or AMG set-ups) so far (an attempt with the
         exact Hessian that turned out indefinite counts too).

@@ -52,7 +52,7 @@ from numpy.typing import NDArray
 
 from .errors import NotPositiveDefiniteError, ParameterError, missing_backend
 
-__all__ = ["HAVE_PARDISO", "PardisoSolver", "require_pardiso"]
+__all__ = ["HAVE_PARDISO", "PardisoSolver", "require_pardiso", "upper_csr", "upper_csr_map"]
 
 # PARDISO's error codes (MKL reference, "pardiso"): those that mean the matrix
 # is not positive definite or is singular, and the names of the others
@@ -278,11 +278,49 @@ class PardisoSolver:
         return x
 
 
+def upper_csr_map(a: sp.csc_matrix) -> tuple[NDArray, NDArray, NDArray]:
+    """Where PARDISO's upper-triangle CSR of ``aᵀ`` (of *a*, if symmetric) takes each entry from.
+
+    The upper triangle of ``aᵀ`` in CSR is the lower triangle of *a* in CSC,
+    so the map gathers *a*'s CSC data (sorted indices, no duplicates):
+    ``data = np.append(a.data, 0.0)[take]``, where ``take == a.nnz`` marks a
+    diagonal entry that *a* does not store (PARDISO requires every one).
+
+    Returns
+    -------
+    take, indptr, indices : ndarray
+        The gather map and the CSR pattern (column indices sorted per row).
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp
+    >>> a = sp.csc_matrix([[0.0, 2.0], [2.0, 3.0]])   # (0, 0) not stored
+    >>> [v.tolist() for v in upper_csr_map(a)]
+    [[3, 0, 2], [0, 2, 3], [0, 1, 1]]
+    """
+    n = a.shape[0]
+    cols = np.repeat(np.arange(n, dtype=a.indices.dtype), np.diff(a.indptr))
+    take = np.flatnonzero(a.indices >= cols)  # the lower triangle, column by column
+    rows, owners = a.indices[take], cols[take]
+    stored = np.zeros(n, dtype=bool)
+    stored[rows[rows == owners]] = True
+    missing = np.flatnonzero(~stored)
+    if len(missing):  # point at the zero appended to the data
+        take = np.concatenate([take, np.full(len(missing), a.nnz)])
+        rows = np.concatenate([rows, missing.astype(rows.dtype)])
+        owners = np.concatenate([owners, missing.astype(owners.dtype)])
+        order = np.lexsort((rows, owners))
+        take, rows, owners = take[order], rows[order], owners[order]
+    indptr = np.zeros(n + 1, dtype=a.indptr.dtype)
+    np.cumsum(np.bincount(owners, minlength=n), out=indptr[1:])
+    return take, indptr, rows
+
+
 def upper_csr(a: sp.spmatrix) -> tuple[NDArray, NDArray, NDArray]:
     """The upper triangle of symmetric *a* as PARDISO reads it: CSR ``(data, indptr, indices)``.
 
     Column indices sorted in each row; a diagonal entry that *a* does not
-    store is added as an explicit zero (PARDISO requires all of them).
+    store is added as an explicit zero (:func:`upper_csr_map`).
 
     Examples
     --------
@@ -291,12 +329,7 @@ def upper_csr(a: sp.spmatrix) -> tuple[NDArray, NDArray, NDArray]:
     >>> data.tolist(), indptr.tolist(), indices.tolist()
     ([0.0, 2.0, 3.0], [0, 2, 3], [0, 1, 1])
     """
-    n = a.shape[0]
-    u = sp.triu(a, format="coo")
-    diag = np.arange(n)
-    rows, cols = np.concatenate([u.row, diag]), np.concatenate([u.col, diag])
-    # COO to CSR sums the duplicates and, unlike sparse addition, keeps explicit zeros
-    m = sp.csr_matrix((np.concatenate([u.data, np.zeros(n)]), (rows, cols)), shape=a.shape)
-    m.sum_duplicates()
-    m.sort_indices()
-    return m.data, m.indptr, m.indices
+    t = sp.csc_matrix(a.T)  # a copy; its lower triangle in CSC is a's upper one in CSR
+    t.sum_duplicates()
+    take, indptr, indices = upper_csr_map(t)
+    return np.append(t.data, 0.0)[take], indptr, indices

@@ -148,7 +148,8 @@ def test_factorize_amg_is_direct_below_the_size_threshold(monkeypatch):
 def test_backend_vocabulary_knows_amg():
     assert linalg.check_backend("amg") == "amg" == linalg.resolve_backend("amg")
     assert "amg" in linalg.BACKENDS
-    with pytest.raises(ParameterError, match="'auto', 'cholmod', 'qdldl', 'pardiso', 'superlu', 'amg'"):
+    valid = "'auto', 'cholmod', 'qdldl', 'pardiso', 'superlu', 'amg'"
+    with pytest.raises(ParameterError, match=valid):
         linalg.check_backend("gmres")
     with pytest.raises(ParameterError, match="iterative"):
         linalg.SPDFactor(_grid_laplacian(4), "amg")

@@ -149,11 +149,11 @@ whose patches abut (centres ≲ 1 µm apart) and move relative to each other by
 more than an element edge. The forces of the FAs at folds carry that model
 error; the far field does not.
 
-Sparse solver (:mod:`cellase.linalg`): CHOLMOD (scikit-sparse) when
-importable, else SciPy's SuperLU with a symmetric (minimum-degree on Aᵀ + A)
-ordering (not QDLDL, the networks' default: without supernodes it is 2–3×
-slower on these 3-D tangents); both refuse a tangent that is not positive
-definite.
+Sparse solver (:mod:`cellase.linalg`): MKL's PARDISO when MKL is installed,
+else CHOLMOD (scikit-sparse) when importable, else SciPy's SuperLU with a
+symmetric (minimum-degree on Aᵀ + A) ordering (not QDLDL, the networks'
+default: without supernodes it is 2–3× slower on these 3-D tangents); all
+refuse a tangent that is not positive definite.
 
 Modules
 -------
