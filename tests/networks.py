@@ -5,7 +5,7 @@ from ase import Atoms
 from ase.constraints import FixAtoms
 from scipy.spatial import Delaunay
 
-from cellase import topology
+from cellase import linalg, topology
 from cellase.relaxation import prepare
 
 #: a small cell (≈ 560 nodes) for the slower cross-checks
@@ -74,3 +74,14 @@ def perturbed(cell, conv, scale=0.5, seed=0):
     p[:, :2] += rng.normal(scale=scale, size=(len(w), 2))
     w.set_positions(p, apply_constraint=False)
     return w
+
+
+def need_backend(backend: str) -> None:
+    """Skip the calling test when the optional package *backend* needs is missing."""
+    import pytest
+
+    if backend == "pardiso":
+        if not linalg.HAVE_PARDISO:
+            pytest.skip("MKL's PARDISO is not loadable here (pip install mkl)")
+    elif backend in ("cholmod", "qdldl"):
+        pytest.importorskip("sksparse.cholmod" if backend == "cholmod" else "qdldl")

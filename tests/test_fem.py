@@ -8,6 +8,7 @@ the analytic rigid-patch estimate and the Layer Green's function.
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from networks import need_backend
 from skfem import Basis, BilinearForm, ElementHex1, ElementVectorH1, MeshHex
 from skfem.helpers import ddot, sym_grad, trace
 
@@ -121,18 +122,9 @@ def test_surface_displacement(single):
         single.surface_displacement([[0.0, 0.0]])
 
 
-def _need(backend):
-    """Skip when *backend* is not available here."""
-    if backend == "pardiso":
-        if not linalg.HAVE_PARDISO:
-            pytest.skip("MKL's PARDISO is not loadable here (pip install mkl)")
-    elif backend != "superlu":
-        pytest.importorskip("sksparse.cholmod" if backend == "cholmod" else "qdldl")
-
-
 @pytest.mark.parametrize("other", ["cholmod", "qdldl", "pardiso"])
 def test_superlu_matches_the_other_backends(other):
-    _need(other)
+    need_backend(other)
     kw = dict(size=60.0, thickness=20.0, h=0.5, growth=2.0, mesh="tensor")
     a = FEBlock(solver="superlu", **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
     b = FEBlock(solver=other, **kw).bind([[0.0, 0.0]], [0.3]).stiffness()
@@ -142,7 +134,7 @@ def test_superlu_matches_the_other_backends(other):
 @pytest.mark.parametrize("backend", ["superlu", "cholmod", "qdldl", "pardiso"])
 def test_spd_solver_detects_indefinite(backend):
     """Every backend refuses a matrix that is not positive definite (Sylvester's inertia)."""
-    _need(backend)
+    need_backend(backend)
     rng = np.random.default_rng(3)
     a = sp.random(200, 200, density=0.03, random_state=rng)
     a = (a + a.T).tocsc()

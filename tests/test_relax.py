@@ -7,7 +7,7 @@ import pytest
 from ase import Atoms
 from ase.constraints import FixAtoms
 from ase.optimize import FIRE, LBFGS, LBFGSLineSearch
-from networks import SMALL, delaunay_network
+from networks import SMALL, delaunay_network, need_backend
 
 import cellase
 from cellase.calculators import NetworkCalculator
@@ -311,13 +311,6 @@ def test_auto_uses_superlu_for_small_systems_and_qdldl_above():
     assert linalg.factorize(a, "auto").backend == "qdldl"
 
 
-def _need_pardiso():
-    from cellase import linalg
-
-    if not linalg.HAVE_PARDISO:
-        pytest.skip("MKL's PARDISO is not loadable here (pip install mkl)")
-
-
 def test_pardiso_refactorises_a_pattern_in_place_and_stays_correct():
     """PARDISO with a SymbolicCache: one analysis per pattern, kept through a refusal.
 
@@ -328,7 +321,7 @@ def test_pardiso_refactorises_a_pattern_in_place_and_stays_correct():
     """
     import scipy.sparse as sp
 
-    _need_pardiso()
+    need_backend("pardiso")
     from cellase.linalg import NotPositiveDefiniteError, SPDFactor
 
     a, a2, b, x, cache, second, indefinite = _shared_pattern_reuse("pardiso")
@@ -352,7 +345,7 @@ def test_pardiso_solver_reads_the_upper_triangle_and_checks_its_pattern():
     """PardisoSolver alone: the upper triangle only, missing diagonals as zeros, one pattern."""
     import scipy.sparse as sp
 
-    _need_pardiso()
+    need_backend("pardiso")
     from cellase.pardiso import PardisoSolver, upper_csr
 
     dense = np.array([[4.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 2.0]])
@@ -388,7 +381,7 @@ def test_pardiso_gives_bitwise_the_same_solution_every_time():
     """
     import scipy.sparse as sp
 
-    _need_pardiso()
+    need_backend("pardiso")
     from cellase.pardiso import PardisoSolver
 
     m = 500
@@ -404,7 +397,7 @@ def test_pardiso_gives_bitwise_the_same_solution_every_time():
 
 def test_auto_picks_pardiso_from_its_size_on(monkeypatch):
     """ "auto": PARDISO from PARDISO_MIN_SIZE unknowns on; without MKL, 'pardiso' is refused."""
-    _need_pardiso()
+    need_backend("pardiso")
     from cellase import linalg, pardiso
 
     a = _held_network_hessian()
@@ -428,8 +421,7 @@ def test_newton_reaches_superlus_minimum_analysing_once_per_pattern(monkeypatch,
     """Newton with QDLDL or PARDISO: SuperLU's minimum; one analysis per sparsity pattern."""
     from cellase import linalg
 
-    if backend == "pardiso":
-        _need_pardiso()
+    need_backend(backend)
     made = []
 
     def counting(make):
@@ -440,7 +432,6 @@ def test_newton_reaches_superlus_minimum_analysing_once_per_pattern(monkeypatch,
         return made_one
 
     if backend == "qdldl":
-        pytest.importorskip("qdldl")
 
         class Counting:
             Solver = staticmethod(counting(linalg._qdldl.Solver))
