@@ -564,20 +564,65 @@ class SPDFactor:
             if negative:
                 raise NotPositiveDefiniteError(f"{negative} pivots of the matrix are <= 0")
 
+    def _own_factor(self) -> Any:
+        """QDLDL's or PARDISO's factor of this matrix (refactorised if the cache's moved on)."""
+        if self._shared is not None and self._shared.owner is not self:
+            # the cache's factor of this pattern now holds another matrix: a copy of its own
+            self._factor = self._shared.new_solver(self._triangle)
+            self._shared = None
+        return self._factor
+
     def _raw_solve(self):
         """The backend's solve of ``A x = b`` in the factorised matrix's order."""
         if self.backend == "cholmod":
             return self._factor
         if self.backend == "superlu":
             return self._factor.solve
-        if self._shared is not None and self._shared.owner is not self:
-            # the cache's factor of this pattern now holds another matrix: a copy of its own
-            self._factor = self._shared.new_solver(self._triangle)
-            self._shared = None
-        solve = self._factor.solve
+        solve = self._own_factor().solve
         if self.backend == "pardiso":
             return solve
         return lambda b: solve(b) if b.ndim == 1 else np.column_stack([solve(c) for c in b.T])
+
+    def pivots(self) -> NDArray:
+        """The pivot of each row and column of A (in A's order): QDLDL's D, SuperLU's U diagonal.
+
+        Sylvester's law of inertia: A is positive definite exactly when every
+        pivot of its ``L D Lᵀ`` is positive; on a block-diagonal A the pivots
+        of each block are that block's own, which is how one factorisation
+        tells which blocks are definite (with ``check_pd=False``, since the
+        indefinite ones are to be found, not refused). CHOLMOD's and PARDISO's
+        Cholesky factorisations have no pivots to give (they refuse an
+        indefinite matrix).
+
+        Raises
+        ------
+        cellase.errors.ParameterError
+            The backend is CHOLMOD or PARDISO.
+
+        Examples
+        --------
+        >>> import scipy.sparse as sp
+        >>> a = sp.block_diag([[[2.0, 1.0], [1.0, 2.0]], [[1.0, 2.0], [2.0, 1.0]]], "csc")
+        >>> piv = SPDFactor(a, "superlu", check_pd=False).pivots()
+        >>> bool(all(piv[:2] > 0)), bool(all(piv[2:] > 0))      # the second block is indefinite
+        (True, False)
+        """
+        if self.backend == "qdldl":
+            _, d, p = self._own_factor().factors()
+            piv = np.empty_like(d)
+            piv[p] = d  # A = P (I + L) D (I + L)ᵀ Pᵀ with P[p, k] = 1
+        elif self.backend == "superlu":
+            # perm_c[k] is the position of column k in the factor (no off-diagonal pivots)
+            piv = self._factor.U.diagonal()[self._factor.perm_c]
+        else:
+            raise ParameterError(
+                f"pivots() needs an LDLᵀ or LU factor (QDLDL, SuperLU), not {self.backend!r}"
+            )
+        if self._perm is None:
+            return piv
+        out = np.empty_like(piv)
+        out[self._perm] = piv  # the factorised matrix was A[perm][:, perm]
+        return out
 
     @property
     def order(self) -> NDArray | None:

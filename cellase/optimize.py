@@ -16,8 +16,10 @@ Calculators are recognised by what they provide, as in ASE (duck typing):
 Newton needs ``get_hessian(atoms, modified=...)`` (:func:`calc_hessian`;
 ASE's ``SumCalculator`` of such calculators too), and its local refinement
 needs a calculator that satisfies the :class:`SupportsLocalRefinement`
-protocol — ``bonds(atoms)``, ``convention_for(atoms)``, ``get_hessian`` and
-ASE ``parameters`` that rebuild it for a patch of the network on its own.
+protocol — a bond network of the bilinear law: ``bonds(atoms)``,
+``convention_for(atoms)``, ``get_hessian`` and ASE ``parameters`` with
+``activated``; its patches are solved together by
+:class:`cellase.patch_newton.PatchNewton` on those bonds.
 :class:`cellase.calculators.NetworkCalculator` is one. The sparse solves go
 through :mod:`cellase.linalg` (backends ``"auto"``, ``"cholmod"``,
 ``"superlu"``, and the iterative ``"amg"`` for networks too large to
@@ -45,6 +47,7 @@ from .linalg import (
     factorize,
     resolve_backend,
 )
+from .patch_newton import PatchNewton, bracketing_line_search
 from .topology import Bonds, fixed_dof_mask, set_bonds
 
 __all__ = [
@@ -80,18 +83,19 @@ FORCING_RANGE = (1e-6, 0.1)
 class SupportsLocalRefinement(Protocol):
     """What :class:`Newton`'s local refinement needs of a calculator (duck typing, as ASE).
 
-    The refinement cuts patches out of the network as Atoms of their own
-    (:func:`subnetwork`), gives each a fresh calculator of the same type
-    built from the calculator's ASE ``parameters`` (``type(calc)(**calc.parameters)``)
-    and relaxes it by a Newton of its own (energy, forces and the Hessian of
-    the patch). So a calculator qualifies when it provides, besides ASE's
-    energy and forces:
+    The refinement relaxes patches of the network with their neighbours
+    held, all at once, by :class:`cellase.patch_newton.PatchNewton`, which
+    evaluates the bilinear law (:mod:`cellase.law`) on the calculator's bonds
+    itself. So a calculator qualifies when its energy is that law summed over
+    its bonds, and it provides, besides ASE's energy and forces:
 
     * ``bonds(atoms)``: the resolved :class:`~cellase.topology.Bonds` of the
       network (the patches are grown along them and cut out of them);
-    * ``convention_for(atoms)``: the energy convention, given to the patches;
-    * ``get_hessian(atoms, modified=...)``: the sparse in-plane Hessian;
-    * ``parameters``: the keyword arguments that rebuild it.
+    * ``convention_for(atoms)``: the energy convention;
+    * ``get_hessian(atoms, modified=...)``: the sparse in-plane Hessian (of
+      the global steps);
+    * ``parameters``: ASE's parameters, with ``activated`` (zero-force
+      lengths ``a r0``, else ``r0``).
 
     :class:`cellase.calculators.NetworkCalculator` does; an ASE
     ``SumCalculator`` (network + substrate) does not, so Newton takes only
@@ -419,7 +423,10 @@ class Newton(Optimizer):
         by ``local_rings`` bond rings, are at most ``local_fraction`` of the
         free nodes — a step relaxes each connected patch of that region as a
         network of its own (Newton, its neighbours held) to ``local_eta ·
-        fmax / √(patches)``, instead of a global step. Each patch solve
+        fmax / √(patches)``, instead of a global step (all patches at once:
+        :class:`cellase.patch_newton.PatchNewton`, whose block-diagonal
+        factorisation is QDLDL's, or SuperLU's with ``solver="superlu"`` or
+        without qdldl, whatever *solver* is). Each patch solve
         lowers the total energy (block coordinate descent), so the method
         still converges to a minimum of the whole network; but the few slack
         regions that converge slowly no longer cost a global factorisation
@@ -436,11 +443,13 @@ class Newton(Optimizer):
         by :func:`cellase.linalg.auto_backend` of its size, whatever it says).
     n_factorizations : int
         Sparse factorisations (or AMG set-ups) so far (an attempt with the
-        exact Hessian that turned out indefinite counts too).
+        exact Hessian that turned out indefinite counts too; a local step's
+        factorisation of all its patches counts once).
     n_evaluations : int
-        Energy/force evaluations so far.
+        Energy/force evaluations so far (of the whole network, or of all the
+        patches of a local step).
     n_modified : int
-        Steps that fell back to the modified Hessian.
+        Steps (global, or of one patch) that fell back to the modified Hessian.
     n_local_steps, n_local_iterations : int
         Steps done by local refinement, and the Newton iterations of all
         their patch solves.
@@ -678,7 +687,7 @@ class Newton(Optimizer):
         Patches whose residuals together stay within half the budget are left
         for later; the others are solved to their share of the other half, or
         100× down from where they start if that is looser (the next round
-        continues).
+        continues), all at once by :class:`cellase.patch_newton.PatchNewton`.
         """
         calc = self.atoms.calc
         n = len(pos0)
@@ -692,90 +701,51 @@ class Newton(Optimizer):
         skip[by_size[np.cumsum(r2[by_size]) <= half**2]] = True
         todo = np.flatnonzero(~skip)
         floor = half / np.sqrt(max(len(todo), 1))
-        pos = pos0.copy()
-        pieces = patch_networks(
-            pos0, calc.bonds(self.atoms), patch, todo, calc.convention_for(self.atoms)
+        solver = PatchNewton(
+            pos0,
+            calc.bonds(self.atoms),
+            patch,
+            todo,
+            np.maximum(floor, 1e-2 * np.sqrt(r2[todo])),
+            activated=calc.parameters.activated,
+            convention=calc.convention_for(self.atoms),
+            maxstep=self.maxstep,
+            shift=self.shift,
+            modified=self.modified,
+            norm=self.norm,
+            max_steps=LOCAL_STEPS,
+            solver="superlu" if self.solver == "superlu" else None,
         )
-        for p, nodes, n_in, sub in pieces:
-            sub.calc = type(calc)(**calc.parameters)  # see SupportsLocalRefinement
-            opt = Newton(
-                sub,
-                maxstep=self.maxstep,
-                shift=self.shift,
-                modified=self.modified,
-                norm=self.norm,
-                solver=self._backend,
-                localize=False,
-            )
-            opt.run(fmax=max(floor, 1e-2 * float(np.sqrt(r2[p]))), steps=LOCAL_STEPS)
-            pos[nodes[:n_in]] = sub.positions[:n_in]
-            self.n_local_iterations += opt.nsteps
-            self.n_factorizations += opt.n_factorizations
-            self.n_evaluations += opt.n_evaluations
-            self.n_modified += opt.n_modified
+        moved = solver.run()
+        pos = pos0.copy()
+        pos[solver.nodes] = moved
+        self.n_local_iterations += int(solver.steps.sum())
+        self.n_factorizations += solver.n_factorizations
+        self.n_evaluations += solver.n_evaluations
+        self.n_modified += solver.n_modified
         self.n_local_steps += 1
         self.atoms.set_positions(pos, apply_constraint=False)
 
     def _line_search(self, pos0: NDArray, e0: float, f0: NDArray, p: NDArray) -> None:
-        """Move to ``pos0 + α p`` with α near the line minimum.
-
-        Works on φ(α) = E and φ'(α) = −f(α)·p (both from one evaluation):
-        α = 1 is kept when it satisfies Armijo and |φ'(α)| ≤ ¼|φ'(0)| (the
-        Newton step near convergence: one evaluation); an overshoot past the
-        line minimum (φ' > 0 — typically bonds crossing the tension/compression
-        kink) is bracketed and refined by secant steps on φ', an undershoot
-        extended. This damps the kink chatter that a plain backtracking search
-        lets cycle. When energy differences are below round-off, a step that
-        lowers the force norm is accepted.
-        """
+        """Move to ``pos0 + α p`` with α near the line minimum (:func:`bracketing_line_search`)."""
         free = self._free
-        slope = -float(f0 @ p)  # φ'(0) < 0
-        f0_norm = float(np.linalg.norm(f0))
-        e_tol = 64 * np.finfo(float).eps * max(abs(e0), 1e-300)
         trial = pos0.copy()
-        lo, d_lo = 0.0, slope
-        hi = d_hi = None
-        best = None  # (energy, alpha) of the lowest Armijo point seen
-        alpha = 1.0
-        for _ in range(40):
+
+        def evaluate(alpha: NDArray) -> tuple[NDArray, NDArray, NDArray]:
             dx = np.zeros(pos0.shape[0] * 2)
-            dx[free] = alpha * p
+            dx[free] = alpha[0] * p
             trial[:, :2] = pos0[:, :2] + dx.reshape(-1, 2)
             e, f = self._evaluate(trial)
-            d = -float(f @ p)
-            armijo = e <= e0 + 1e-4 * alpha * slope + e_tol
-            if abs(e - e0) <= e_tol and np.linalg.norm(f) < f0_norm:
-                return  # round-off regime: the force norm decides
-            if armijo and abs(d) <= 0.25 * abs(slope):
-                return
-            if armijo and (best is None or e < best[0]):
-                best = (e, alpha)
-            if not armijo or d > 0:  # past the line minimum
-                hi, d_hi = alpha, d
-            else:  # still descending
-                lo, d_lo = alpha, d
-            if hi is None:
-                alpha = min(2.0 * alpha, 16.0)
-                if alpha == lo:
-                    break
-                continue
-            width = hi - lo
-            if width <= 1e-10 * max(hi, 1.0):
-                break
-            if d_hi is not None and d_hi > 0 > d_lo:
-                a_new = lo - d_lo * width / (d_hi - d_lo)  # secant root of φ'
-            else:
-                a_new = 0.5 * (lo + hi)
-            alpha = float(np.clip(a_new, lo + 0.1 * width, hi - 0.1 * width))
-        if best is not None:
-            alpha = best[1]
-            dx = np.zeros(pos0.shape[0] * 2)
-            dx[free] = alpha * p
-            trial[:, :2] = pos0[:, :2] + dx.reshape(-1, 2)
-            self._evaluate(trial)
-            return
-        warnings.warn(
-            "Newton line search found no decrease along the step; keeping the shortest trial",
-            RuntimeWarning,
-            stacklevel=3,
+            return np.array([e]), np.array([-float(f @ p)]), np.array([np.linalg.norm(f)])
+
+        alpha, stale, failed = bracketing_line_search(
+            evaluate, np.array([e0]), np.array([-float(f0 @ p)]), np.array([np.linalg.norm(f0)])
         )
+        if stale:
+            evaluate(alpha)
+        if failed[0]:
+            warnings.warn(
+                "Newton line search found no decrease along the step; keeping the shortest trial",
+                RuntimeWarning,
+                stacklevel=3,
+            )

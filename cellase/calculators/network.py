@@ -17,6 +17,7 @@ __all__ = [
     "HessianPattern",
     "NetworkCalculator",
     "assemble_hessian",
+    "bond_vectors",
     "check_positions",
 ]
 
@@ -33,6 +34,26 @@ def check_positions(positions: NDArray) -> None:
             f"atom {k} has a non-finite position {positions[k].tolist()}: "
             f"{int(bad.sum())} atom(s) are not finite (NaN or inf); positions must be finite µm"
         )
+
+
+def bond_vectors(positions: NDArray, i: NDArray, j: NDArray) -> NDArray:
+    """In-plane bond vectors ``x_j − x_i`` (m, 2) [µm], checked for the law.
+
+    Raises GeometryError for a non-finite position (:func:`check_positions`)
+    and TopologyError for a bond of zero length (its direction, force and
+    stiffness are undefined).
+    """
+    check_positions(positions)
+    xy = np.ascontiguousarray(positions[:, :2])  # (row gathers of it are 5× faster)
+    d = xy[j] - xy[i]
+    zero = (d[:, 0] == 0.0) & (d[:, 1] == 0.0)
+    if zero.any():
+        k = int(np.flatnonzero(zero)[0])
+        raise TopologyError(
+            f"bond {k} (atoms {i[k]}-{j[k]}) has zero length: its direction, force "
+            "and stiffness are undefined; move one of its nodes"
+        )
+    return d
 
 
 class HessianPattern:
@@ -205,17 +226,8 @@ class NetworkCalculator(BondNetworkCalculator):
         return bonds
 
     def _law_args(self, atoms: Atoms, positions: NDArray):
-        check_positions(positions)
         b = self.bonds(atoms)
-        xy = np.ascontiguousarray(positions[:, :2])  # (row gathers of it are 5× faster)
-        d = xy[b.j] - xy[b.i]
-        zero = (d[:, 0] == 0.0) & (d[:, 1] == 0.0)
-        if zero.any():
-            k = int(np.flatnonzero(zero)[0])
-            raise TopologyError(
-                f"bond {k} (atoms {b.i[k]}-{b.j[k]}) has zero length: its direction, force "
-                "and stiffness are undefined; move one of its nodes"
-            )
+        d = bond_vectors(positions, b.i, b.j)
         return b, d, (b.r_a(self.parameters.activated), b.k_t, b.k_c, self.convention_for(atoms))
 
     # -- ASE protocol ----------------------------------------------------------
