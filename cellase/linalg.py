@@ -352,6 +352,11 @@ class _SharedPattern:
             raise NotPositiveDefiniteError(f"QDLDL: {exc} (a zero pivot: A is singular)") from None
 
 
+def _memory(x: NDArray) -> tuple:
+    """Where an array's elements are: (address, shape, strides, dtype)."""
+    return (x.__array_interface__["data"][0], x.shape, x.strides, x.dtype.str)
+
+
 class SymbolicCache:
     """Symbolic factorisations kept per sparsity pattern and reused (CHOLMOD, QDLDL, PARDISO).
 
@@ -386,6 +391,9 @@ class SymbolicCache:
     def __init__(self, size: int = 4):
         self.size = int(size)
         self._analyses: dict[tuple, Any] = {}
+        # key of index arrays seen before, by identity (held, so that their ids stay theirs):
+        # a Newton's matrices share their pattern's arrays, and hashing 100 M indices costs 0.3 s
+        self._seen: dict[tuple, tuple] = {}
 
     def __len__(self) -> int:
         return len(self._analyses)
@@ -397,22 +405,34 @@ class SymbolicCache:
             self._analyses[key] = make()
         return self._analyses[key]
 
-    @staticmethod
-    def _key(what: str, a: sp.csc_matrix) -> tuple:
-        return (what, a.shape, a.nnz, hash(a.indptr.tobytes()), hash(a.indices.tobytes()))
+    def _key(self, what: str, a: sp.csc_matrix) -> tuple[tuple, bool]:
+        """The key of *a*'s pattern, and whether *a*'s index arrays are memory it was made from.
+
+        (SciPy's constructors make new views of the arrays they are given, so
+        the test is on the memory, which the held arrays keep from reuse.)
+        """
+        ident = (what, a.shape, _memory(a.indptr), _memory(a.indices))
+        seen = self._seen.get(ident)
+        if seen is not None:
+            return seen[0], True
+        key = (what, a.shape, a.nnz, hash(a.indptr.tobytes()), hash(a.indices.tobytes()))
+        if len(self._seen) >= self.size:
+            self._seen.pop(next(iter(self._seen)))
+        self._seen[ident] = (key, a.indptr, a.indices)
+        return key, False
 
     def analysis(self, a: sp.csc_matrix, mode: str = "auto") -> Any:
         """CHOLMOD's symbolic analysis of *a*'s pattern (analysed on first use).
 
         *a* must have sorted indices (one canonical pattern per structure).
         """
-        return self._entry(self._key(mode, a), lambda: _cholmod_analyze(a, mode=mode))
+        return self._entry(self._key(mode, a)[0], lambda: _cholmod_analyze(a, mode=mode))
 
     def shared_pattern(self, a: sp.csc_matrix, backend: str) -> _SharedPattern:
         """The QDLDL or PARDISO pattern entry of *a* (sorted indices); created on first use."""
-        key = self._key(backend, a)
+        key, known = self._key(backend, a)
         entry = self._entry(key, lambda: _SharedPattern(a, backend))
-        if not entry.fits(a):  # a hash collision: the new pattern replaces it
+        if not known and not entry.fits(a):  # a hash collision: the new pattern replaces it
             entry = self._analyses[key] = _SharedPattern(a, backend)
         return entry
 

@@ -330,8 +330,8 @@ class PatchNewton:
     def _evaluate(self, s: _System, xy: NDArray) -> tuple[NDArray, NDArray]:
         """Energy of each group and the forces on the free DOFs (2 n_free,) at *xy*."""
         d = bond_vectors(xy, s.i, s.j)
-        e = np.bincount(s.owner, law.energy(d, *s.law_args), s.n_groups)
-        f_j = law.forces(d, *s.law_args)
+        e_bond, f_j = law.energy_and_forces(d, *s.law_args)
+        e = np.bincount(s.owner, e_bond, s.n_groups)
         n = len(s.nodes)
         f = np.empty((s.n_free, 2))
         for c in range(2):

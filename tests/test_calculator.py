@@ -198,7 +198,8 @@ def test_a_zero_length_bond_is_refused():
         atoms.get_potential_energy()
 
 
-def test_hessian_pattern_assembles_what_coo_summation_gives():
+@pytest.mark.parametrize("one_bond_per_pair", [False, True])
+def test_hessian_pattern_assembles_what_coo_summation_gives(one_bond_per_pair):
     """HessianPattern's one-bincount assembly: the matrix COO summation gives, sorted CSR.
 
     Random bonds, repeated pairs and both orientations of a pair included;
@@ -213,8 +214,13 @@ def test_hessian_pattern_assembles_what_coo_summation_gives():
     i, j = rng.integers(0, n, 300), rng.integers(0, n, 300)
     i, j = i[i != j], j[i != j]
     i[:5], j[:5] = j[5:10], i[5:10]  # a pair in both orientations
+    if one_bond_per_pair:  # the rule in cellase's networks: off-diagonal blocks scattered
+        _, first = np.unique(np.minimum(i, j) * n + np.maximum(i, j), return_index=True)
+        i, j = i[np.sort(first)], j[np.sort(first)]
     k = rng.normal(size=(len(i), 2, 2))
-    h = HessianPattern(i, j, n).assemble(k)
+    pattern = HessianPattern(i, j, n)
+    assert pattern._split == one_bond_per_pair
+    h = pattern.assemble(k)
     rows, cols, vals = [], [], []
     for a, b, sign in ((i, i, 1.0), (j, j, 1.0), (i, j, -1.0), (j, i, -1.0)):
         for c in range(2):
