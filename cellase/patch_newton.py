@@ -290,7 +290,9 @@ class PatchNewton:
         node_group = np.where(self.patch >= 0, group_of[np.maximum(self.patch, 0)], -1)
         rows = np.flatnonzero((self._owner >= 0) & (group_of[np.maximum(self._owner, 0)] >= 0))
         b = self.bonds
-        ends = np.unique(np.concatenate([b.i[rows], b.j[rows]]))
+        touched = np.zeros(len(self.positions), bool)
+        touched[b.i[rows]] = touched[b.j[rows]] = True
+        ends = np.flatnonzero(touched)  # (np.unique's result, without its sort)
         inside = node_group[ends] >= 0
         free = ends[inside]
         free = free[np.argsort(node_group[free], kind="stable")]  # grouped, ascending within
