@@ -418,9 +418,11 @@ class Newton(Optimizer):
         :class:`~cellase.calculators.NetworkCalculator`, and ``FixAtoms``
         constraints; True raises ``ValueError`` where it is not supported).
         Once the residual is concentrated — the nodes that
-        carry all but ``(local_eta · fmax)²`` of the squared force norm, grown
-        by ``local_rings`` bond rings, are at most ``local_fraction`` of the
-        free nodes — a step relaxes each connected patch of that region as a
+        carry all but ``b²`` of the squared force norm, ``b = max(local_eta ·
+        fmax, local_share · ‖f‖)`` (with ``norm="max"``: the nodes above b,
+        ‖f‖ the largest node force), grown by ``local_rings`` bond rings, are
+        at most ``local_fraction`` of the free nodes — a step relaxes each
+        connected patch of that region as a
         network of its own (Newton, its neighbours held) to ``local_eta ·
         fmax / √(patches)``, instead of a global step (all patches at once:
         :class:`cellase.patch_newton.PatchNewton`, whose block-diagonal
@@ -431,8 +433,13 @@ class Newton(Optimizer):
         regions that converge slowly no longer cost a global factorisation
         per iteration, nor hold the step length of the rest (monolayers:
         ``benchmarks/README.md``).
-    local_fraction, local_rings, local_eta : float, int, float
-        Parameters of the local refinement (defaults 0.25, 3, 0.25).
+    local_fraction, local_rings, local_eta, local_share : float, int, float, float
+        Parameters of the local refinement (defaults 0.25, 3, 0.25, 0.03).
+        ``local_share`` lets the refinement take over while the residual is
+        still far above the target, as soon as all but 3 % of it sits in a
+        few patches: default cells reach 1e-9 nN in a median of 30 Newton
+        iterations instead of 53.5 (``benchmarks/README.md``); 0 restores
+        the budget ``local_eta · fmax`` alone.
 
     Attributes
     ----------
@@ -480,6 +487,7 @@ class Newton(Optimizer):
         local_fraction: float = 0.25,
         local_rings: int = 3,
         local_eta: float = 0.25,
+        local_share: float = 0.03,
         **kwargs,
     ):
         if norm not in ("max", "l2"):
@@ -509,6 +517,9 @@ class Newton(Optimizer):
             raise ValueError(f"local_rings must be an integer >= 1, got {local_rings!r}")
         if not 0.0 < local_eta < 1.0:
             raise ValueError(f"local_eta must be in (0, 1), got {local_eta!r}")
+        if not 0.0 <= local_share < 1.0:
+            raise ValueError(f"local_share must be in [0, 1), got {local_share!r}")
+        self.local_share = float(local_share)
         self.local_fraction = float(local_fraction)
         self.local_rings = local_rings
         self.local_eta = float(local_eta)
@@ -660,8 +671,8 @@ class Newton(Optimizer):
     def _local_patches(self, f: NDArray) -> NDArray | None:
         """Patch label of every node (-1: none), or None when a global step is due.
 
-        The region of :func:`residual_patches` (budget ``local_eta fmax``),
-        free nodes only, at most ``local_fraction`` of them.
+        The region of :func:`residual_patches` (budget ``max(local_eta fmax,
+        local_share ‖f‖)``), free nodes only, at most ``local_fraction`` of them.
         """
         n = len(self.atoms)
         if self._adjacency is None:
@@ -670,10 +681,12 @@ class Newton(Optimizer):
         full[self._free] = f
         free_node = np.zeros(n, bool)
         free_node[self._free // 2] = True
+        f2 = (full.reshape(n, 2) ** 2).sum(axis=1)
+        size = float(np.sqrt(f2.sum() if self.norm == "l2" else f2.max(initial=0.0)))
         return residual_patches(
             self._adjacency,
-            (full.reshape(n, 2) ** 2).sum(axis=1),
-            self.local_eta * self.fmax,
+            f2,
+            max(self.local_eta * self.fmax, self.local_share * size),
             free_node,
             self.local_fraction * free_node.sum(),
             rings=self.local_rings,
