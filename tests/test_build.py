@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import types
 
 import numpy as np
 import pytest
@@ -449,6 +451,137 @@ def test_poisson_disc_properties():
     assert np.array_equal(pts, again)
     with pytest.raises(ParameterError):
         poisson_disc((0, 0, 1, 1), 0.0, rng)
+
+
+# poisson_disc's points and generator use, fixed by the vectorised NumPy version
+# it replaced (sha256 of the points as little-endian float64, first point, the
+# generator's next draw): every default network depends on them
+POISSON_DISC_POINTS = [
+    # bounds, radius, seed, k, n, sha256[:16], first point, next draw
+    ((-10.0, 5.0, 50.0, 45.0), 1.5, 0, 30, 691, "d41388b7c4c12ab9",
+     (28.21770123928726, 15.791468550554812), 0.32759604367277617),
+    ((0.0, 0.0, 3.0, 1.0), 0.4, 7, 5, 9, "ac94dadf892d20ad",
+     (1.875286399814001, 0.8972138009695755), 0.6399361962616053),
+    ((0.0, 0.0, 40.0, 3.0), 0.5, 4, 1, 11, "9d0520eb4c3e460b",
+     (37.7222442228947, 1.533982658443085), 0.6565253321844833),
+    ((-52.4, -76.4, 51.7, 59.3), 1.75, 1, 30, 2919, "851bb35ad6a9f7d4",
+     (0.8806311312967239, 52.577923591429396), 0.9558812488831098),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("bounds", "radius", "seed", "k", "n", "sha", "first", "after"), POISSON_DISC_POINTS
+)
+def test_poisson_disc_exact_points(bounds, radius, seed, k, n, sha, first, after):
+    rng = np.random.default_rng(seed)
+    pts = poisson_disc(bounds, radius, rng, k)
+    assert pts.shape == (n, 2) and pts.dtype == np.float64
+    assert tuple(pts[0].tolist()) == first
+    assert hashlib.sha256(pts.astype("<f8").tobytes()).hexdigest()[:16] == sha
+    assert rng.random() == after
+
+
+def _reference_poisson_disc(bounds, radius, rng, k):
+    """The former vectorised implementation (the specification of the points)."""
+    from cellase.build import sampling
+
+    xmin, ymin, xmax, ymax = (float(v) for v in bounds)
+    width, height = xmax - xmin, ymax - ymin
+    cell = radius / sampling.math.sqrt(2.0)
+    inv_cell = 1.0 / cell
+    nx, ny = int(math.ceil(width / cell)), int(math.ceil(height / cell))
+    stride = ny + 12
+    grid = np.full((nx + 12) * stride, -1, dtype=np.int64)
+    hood = np.array([(i, j) for i in range(-2, 3) for j in range(-2, 3) if abs(i) + abs(j) < 4])
+    offsets = (hood[:, 0] * stride + hood[:, 1])[None, :]
+    r2 = radius * radius
+    px, py = [], []
+
+    def flat_cell(x, y):
+        ix, iy = (x * inv_cell).astype(np.int64), (y * inv_cell).astype(np.int64)
+        return ix * stride + iy + 6 * stride + 6
+
+    first = rng.random(2) * (width, height)
+    px.append(first[0])
+    py.append(first[1])
+    grid[flat_cell(first[:1], first[1:])[0]] = 0
+    active = [0]
+    it = 256
+    while active:
+        if it == 256:
+            u = rng.random((256, 2 * k + 1))
+            picks = u[:, 0].tolist()
+            rho = radius * np.sqrt(1.0 + 3.0 * u[:, 1 : k + 1])
+            phi = 2.0 * math.pi * u[:, k + 1 :]
+            off_x, off_y = rho * np.cos(phi), rho * np.sin(phi)
+            it = 0
+        pick = int(picks[it] * len(active))
+        centre = active[pick]
+        cx, cy = px[centre] + off_x[it], py[centre] + off_y[it]
+        it += 1
+        inside = (cx >= 0.0) & (cx < width) & (cy >= 0.0) & (cy < height)
+        cells = flat_cell(cx, cy)
+        near = grid[cells[:, None] + offsets]
+        sx, sy = np.array(px + [1e30]), np.array(py + [1e30])  # -1: the empty-cell sample
+        d2 = (sx[near] - cx[:, None]) ** 2 + (sy[near] - cy[:, None]) ** 2
+        ok = np.nonzero(inside & (d2 >= r2).all(axis=1))[0]
+        if len(ok) == 0:
+            active[pick] = active[-1]
+            active.pop()
+            continue
+        xs, ys = cx[ok].tolist(), cy[ok].tolist()
+        taken = []
+        for c in range(len(xs)):
+            if all((xs[c] - xs[t]) ** 2 + (ys[c] - ys[t]) ** 2 >= r2 for t in taken):
+                taken.append(c)
+        for c in taken:
+            grid[cells[ok[c]]] = len(px)
+            active.append(len(px))
+            px.append(xs[c])
+            py.append(ys[c])
+    return np.stack([np.array(px) + xmin, np.array(py) + ymin], axis=1)
+
+
+@pytest.mark.parametrize(
+    ("bounds", "radius", "k"),
+    [
+        ((0.0, 0.0, 0.001, 0.001), 1.0, 30),  # box inside one grid cell
+        ((0.0, 0.0, 1.0, 1.0), 1.0, 30),  # radius = box
+        ((3.0, -2.0, 5.5, 9.0), 2.0, 5),
+        ((0.0, 0.0, 200.0, 0.5), 1.0, 30),  # long and thin
+        ((0.0, 0.0, 0.3, 60.0), 0.25, 1),  # k = 1
+        ((-1e4, 1e4, -9.96e3, 1.003e4), 1.75, 30),  # far from the origin
+        ((0.0, 0.0, 3e30, 3e30), 1e30, 12),  # empty cells' stand-in sample at 1e30 matters
+    ],
+)
+def test_poisson_disc_same_as_reference(bounds, radius, k):
+    for seed in range(3):
+        rng, ref_rng = np.random.default_rng(seed), np.random.default_rng(seed)
+        with np.errstate(over="ignore"):
+            ref = _reference_poisson_disc(bounds, radius, ref_rng, k)
+        assert np.array_equal(poisson_disc(bounds, radius, rng, k), ref)
+        assert rng.bit_generator.state == ref_rng.bit_generator.state
+
+
+def test_poisson_disc_two_samples_in_a_cell(monkeypatch):
+    """Grid cells as wide as the radius (sqrt(2) -> 1) put two samples in one cell."""
+    from cellase.build import sampling
+
+    fake = types.SimpleNamespace(
+        **{n: getattr(math, n) for n in dir(math) if not n.startswith("_")}
+    )
+    fake.sqrt = lambda v: 1.0 if v == 2.0 else math.sqrt(v)
+    monkeypatch.setattr(sampling, "math", fake)
+    shared = 0
+    for seed in range(4):
+        rng, ref_rng = np.random.default_rng(seed), np.random.default_rng(seed)
+        pts = poisson_disc((0.0, 0.0, 30.0, 20.0), 1.0, rng)
+        assert np.array_equal(
+            pts, _reference_poisson_disc((0.0, 0.0, 30.0, 20.0), 1.0, ref_rng, 30)
+        )
+        assert rng.bit_generator.state == ref_rng.bit_generator.state
+        shared += len(pts) - len(np.unique(pts.astype(np.int64), axis=0))
+    assert shared > 0  # the case was exercised
 
 
 def test_clip_segments_two_crossings():

@@ -3,10 +3,14 @@
 :func:`poisson_disc` is an implementation of Bridson's fast Poisson-disc
 sampling (R. Bridson, "Fast Poisson disk sampling in arbitrary dimensions",
 SIGGRAPH 2007 sketches) in two dimensions, with the background grid of cell
-size ``radius / sqrt(2)`` that holds at most one sample per cell. The test of
-the *k* candidates around an active sample is vectorised; every random number
-comes from the one :class:`numpy.random.Generator` passed in, so the same
-generator state always gives the same points.
+size ``radius / sqrt(2)`` that holds at most one sample per cell. The random
+numbers and the *k* candidate offsets around an active sample are computed
+with NumPy, a block of iterations at a time; the candidates are then tested in
+plain Python, each against a list, kept per grid cell, of the samples in the
+cell's neighbourhood (own cell first, then its four edge neighbours), stopping
+at the first sample closer than the radius. Every random number comes from the
+one :class:`numpy.random.Generator` passed in, so the same generator state
+always gives the same points.
 """
 
 from __future__ import annotations
@@ -30,10 +34,10 @@ _BLOCK = 256
 
 # offsets (in grid cells) of the neighbourhood that can hold a sample closer
 # than ``radius`` to a point: the 5 x 5 block without its four corners
-_NEIGHBOURHOOD = np.array(
-    [(di, dj) for di in range(-2, 3) for dj in range(-2, 3) if abs(di) + abs(dj) < 4],
-    dtype=np.int64,
-)
+_NEIGHBOURHOOD = [(di, dj) for di in range(-2, 3) for dj in range(-2, 3) if abs(di) + abs(dj) < 4]
+
+# where an empty grid cell puts its stand-in sample [µm]
+_EMPTY = (1e30, 1e30)
 
 
 def poisson_disc(
@@ -96,71 +100,134 @@ def poisson_disc(
     cell = radius / math.sqrt(2.0)
     inv_cell = 1.0 / cell
     nx, ny = int(math.ceil(width / cell)), int(math.ceil(height / cell))
-    # empty border cells: candidates lie within 2 radius (< 3 cells) of the box,
-    # their neighbourhood within 2 cells more, so look-ups never leave the grid
+    r2 = radius * radius
+    # (the sample-store size of earlier versions: an extent whose area / radius²
+    # overflows raises the same OverflowError as it always did)
+    int(2 * width * height / r2)
+    trunc = math.trunc  # = int() on floats, and faster
+
+    # The grid, flat: cell (i, j) is entry i * stride + j. A candidate lies
+    # within 2 radius (< 3 cells) of the box, so i >= -2 and j >= -2, and the
+    # padding keeps i <= nx + 2 and j <= ny + 2 well away from the entries
+    # that negative indices reach (counted from the end of the list, or from
+    # the end of the previous column), so the map is one-to-one.
     pad = 6
     stride = ny + 2 * pad
-    grid = np.full((nx + 2 * pad) * stride, -1, dtype=np.int64)
-    base = pad * stride + pad
-    offsets = (_NEIGHBOURHOOD[:, 0] * stride + _NEIGHBOURHOOD[:, 1])[None, :]
-    r2 = radius * radius
+    size = (nx + 2 * pad) * stride
+    # near[c]: the samples (x, y) in the neighbourhood of cell c, those in c
+    # itself first, then those in its four edge neighbours (n_first[c] of them
+    # in all), then the rest: most candidates are rejected by the first one.
+    # occupant[c]: the sample in cell c, or None.
+    n_first = [0] * size
+    occupant: list = [None] * size
+    # An empty cell counts as a sample at _EMPTY (as it always has), which can
+    # reject a candidate in the box only when the box or the radius is
+    # astronomically large; then near[c] holds _EMPTY too while a cell of c's
+    # neighbourhood is empty.
+    empty_rejects = not (width <= 1e29 and height <= 1e29 and r2 <= 1e59)
+    if empty_rejects:
+        near: list = [[_EMPTY] for _ in range(size)]
+        n_filled = [0] * size
+    else:
+        near = [()] * size
+    edge = [di * stride + dj for di, dj in _NEIGHBOURHOOD if abs(di) + abs(dj) == 1]
+    rest = [di * stride + dj for di, dj in _NEIGHBOURHOOD if abs(di) + abs(dj) > 1]
 
-    # sample store (coordinates relative to xmin, ymin); the extra last entry is
-    # a far-away sentinel that grid value -1 points at, so empty cells never
-    # reject a candidate
-    cap = int(2 * width * height / r2) + 16
-    px = np.empty(cap + 1)
-    py = np.empty(cap + 1)
-    px[-1] = py[-1] = 1e30
-
-    def flat_cell(x: NDArray, y: NDArray) -> NDArray:
-        ix = (x * inv_cell).astype(np.int64)
-        iy = (y * inv_cell).astype(np.int64)
-        return ix * stride + iy + base
-
+    # samples relative to (xmin, ymin); `active` holds their indices
+    px: list[float] = []
+    py: list[float] = []
+    active: list[int] = []
     first = rng.random(2) * (width, height)
-    px[0], py[0] = first
-    grid[flat_cell(first[:1], first[1:])[0]] = 0
-    n = 1
-    active = [0]
+    accepted = [tuple(first.tolist())]
     it = _BLOCK
-    while active:
+    while True:
+        for t in accepted:  # add the samples accepted in the last round
+            x, y = t
+            g = trunc(x * inv_cell) * stride + trunc(y * inv_cell)
+            if occupant[g] is not None:
+                # two samples in one cell (rounding, at a distance of ~radius;
+                # not seen in practice): as before, the later one replaces the
+                # earlier in the grid, and only the grid's samples reject
+                for di, dj in _NEIGHBOURHOOD:
+                    h = g + di * stride + dj
+                    near[h].remove(occupant[g])
+                    n_first[h] -= abs(di) + abs(dj) < 2
+            elif empty_rejects:
+                for di, dj in _NEIGHBOURHOOD:
+                    h = g + di * stride + dj
+                    n_filled[h] += 1
+                    if n_filled[h] == len(_NEIGHBOURHOOD):
+                        near[h].remove(_EMPTY)
+            occupant[g] = t
+            lst = near[g]
+            if lst:
+                lst.insert(0, t)
+            else:
+                near[g] = [t]
+            n_first[g] += 1
+            for h in edge:
+                h += g
+                lst = near[h]
+                if lst:
+                    lst.insert(n_first[h], t)
+                else:
+                    near[h] = [t]
+                n_first[h] += 1
+            for h in rest:
+                h += g
+                lst = near[h]
+                if lst:
+                    lst.append(t)
+                else:
+                    near[h] = [t]
+            active.append(len(px))
+            px.append(x)
+            py.append(y)
+        if not active:
+            break
         if it == _BLOCK:  # random numbers for the next _BLOCK iterations
             u = rng.random((_BLOCK, 2 * k + 1))
             picks = u[:, 0].tolist()
             rho = radius * np.sqrt(1.0 + 3.0 * u[:, 1 : k + 1])  # uniform in the annulus
             phi = 2.0 * math.pi * u[:, k + 1 :]
-            off_x, off_y = rho * np.cos(phi), rho * np.sin(phi)
+            offsets = np.empty((_BLOCK, 2 * k))  # x0, y0, x1, y1, ... per iteration
+            offsets[:, 0::2] = rho * np.cos(phi)
+            offsets[:, 1::2] = rho * np.sin(phi)
             it = 0
-        pick = int(picks[it] * len(active))
+        pick = trunc(picks[it] * len(active))
         centre = active[pick]
-        cx = px[centre] + off_x[it]
-        cy = py[centre] + off_y[it]
+        cx, cy = px[centre], py[centre]
+        row = iter(offsets[it].tolist())
         it += 1
-        inside = (cx >= 0.0) & (cx < width) & (cy >= 0.0) & (cy < height)
-        cells = flat_cell(cx, cy)
-        near = grid[cells[:, None] + offsets]
-        d2 = (px[near] - cx[:, None]) ** 2 + (py[near] - cy[:, None]) ** 2
-        ok = np.nonzero(inside & (d2 >= r2).all(axis=1))[0]
-        if len(ok) == 0:  # k failures: retire the active sample
+        # the candidates, in draw order, that are in the box and not rejected by
+        # a sample (a, b) of their cell's neighbourhood: (a - x) * (a - x) +
+        # (b - y) * (b - y) < r2, rounded as NumPy's (a - x) ** 2 + ... was
+        valid = []
+        for ox, oy in zip(row, row, strict=False):  # (x, y) pairs of the row
+            x = cx + ox
+            y = cy + oy
+            for a, b in near[trunc(x * inv_cell) * stride + trunc(y * inv_cell)]:
+                a -= x
+                b -= y
+                if a * a + b * b < r2:
+                    break
+            else:
+                if x >= 0.0 and x < width and y >= 0.0 and y < height:
+                    valid.append((x, y))
+        if not valid:  # k failures: retire the active sample
             active[pick] = active[-1]
             active.pop()
+            accepted = valid
             continue
         # accept the valid candidates in draw order, each only if it is far
-        # enough from the ones accepted before it in this round
-        xs, ys = cx[ok].tolist(), cy[ok].tolist()
-        taken: list[int] = []
-        for c in range(len(xs)):
-            x, y = xs[c], ys[c]
-            if all((x - xs[t]) ** 2 + (y - ys[t]) ** 2 >= r2 for t in taken):
-                taken.append(c)
-        if n + len(taken) > cap:  # pragma: no cover - cap is generous
-            px = np.concatenate([px[:n], np.empty(cap), px[-1:]])
-            py = np.concatenate([py[:n], np.empty(cap), py[-1:]])
-            cap = len(px) - 1
-        for c in taken:
-            px[n], py[n] = xs[c], ys[c]
-            grid[cells[ok[c]]] = n
-            active.append(n)
-            n += 1
-    return np.stack([px[:n] + xmin, py[:n] + ymin], axis=1)
+        # enough from the ones accepted before it in this round (Python's **,
+        # as always)
+        accepted = valid[:1]
+        for t in valid[1:]:
+            x, y = t
+            for a, b in accepted:
+                if not ((x - a) ** 2 + (y - b) ** 2 >= r2):
+                    break
+            else:
+                accepted.append(t)
+    return np.stack([np.array(px) + xmin, np.array(py) + ymin], axis=1)
