@@ -319,10 +319,22 @@ def test_local_refinement_reaches_the_same_minimum(small):
         out[localize] = (w.positions.copy(), w.get_potential_energy(), opt)
     assert out[True][2].n_local_steps > 0 and out[False][2].n_local_steps == 0
     assert out[True][1] == pytest.approx(out[False][1], rel=1e-12)
-    # slack patches make the minimum nearly degenerate: a few nodes may differ (by
-    # < 0.1 µm), the rest must coincide
+    # slack patches make the minimum degenerate: a node whose every bond is slack moves
+    # at no cost, so such nodes may differ (by < 0.1 µm; ~1 % of them here); every
+    # other node must coincide
     diff = np.linalg.norm(out[True][0] - out[False][0], axis=1)
-    assert np.quantile(diff, 0.99) < 1e-6 and diff.max() < 0.1
+    moved = diff > 1e-6
+    assert diff.max() < 0.1 and moved.mean() < 0.05
+    bonds = NetworkCalculator().bonds(small)
+    for positions in (out[True][0], out[False][0]):
+        w = prepare(small, 0.0)
+        w.positions = positions
+        w.calc = NetworkCalculator(activated=True)
+        t = np.abs(w.calc.get_bond_tensions(w))
+        largest = np.zeros(len(w))
+        np.maximum.at(largest, bonds.i, t)
+        np.maximum.at(largest, bonds.j, t)
+        assert largest[moved].max(initial=0.0) < 1e-6  # floppy: all their bonds slack
 
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")

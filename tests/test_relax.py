@@ -540,3 +540,34 @@ def test_non_convergence_is_reported(cell):
     assert not res.converged
     with pytest.raises(ConvergenceError, match="fmax"):
         cellase.relax(cell, fmax=1e-9, steps=2, raise_on_failure=True)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"local_share": 1.0}, r"local_share must be in \[0, 1\), got 1.0"),
+        ({"local_share": -0.1}, "local_share must be in"),
+        ({"local_eta": 0.0}, r"local_eta must be in \(0, 1\)"),
+        ({"local_fraction": 1.5}, r"local_fraction must be in \(0, 1\]"),
+    ],
+)
+def test_newton_refuses_bad_local_refinement_parameters(cell, kwargs, match):
+    atoms = cell.copy()
+    atoms.calc = NetworkCalculator()
+    with pytest.raises(ValueError, match=match):
+        Newton(atoms, **kwargs)
+
+
+def test_local_share_lets_the_refinement_take_over_earlier(cell):
+    """The residual share (default 3 %) cuts the default cell's iterations, same minimum."""
+    runs = {}
+    for share in (0.0, 0.03):
+        atoms = cellase.relaxation.prepare(cell, 0.0)
+        atoms.calc = NetworkCalculator()
+        atoms.set_constraint(FixAtoms(mask=atoms.arrays["fa"]))
+        opt = Newton(atoms, norm="l2", local_share=share)
+        assert opt.run(fmax=1e-9, steps=500)
+        runs[share] = (opt.nsteps, opt.n_local_steps, atoms.get_potential_energy())
+    assert runs[0.03][0] < 0.75 * runs[0.0][0]  # 34 against 67 on this cell
+    # the soft membrane's minima are not unique: here the two land 4.9e-8 apart (relative)
+    assert runs[0.03][2] == pytest.approx(runs[0.0][2], rel=1e-7)
