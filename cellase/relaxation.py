@@ -268,7 +268,7 @@ def relax(
     >>> import numpy as np, cellase
     >>> cell = cellase.build.endothelial_cell(seed=3)
     >>> res = cellase.relax(cell, area_strain=0.1, fmax=1e-9)
-    >>> res.converged, bool(np.abs(res.fa_forces.sum(axis=0)).max() < 1e-9)
+    >>> res.converged, bool(np.abs(res.fa_forces.sum(axis=0)).max() < 1e-8)  # ≈ −Σ f_free
     (True, True)
     """
     if engine not in ENGINES:

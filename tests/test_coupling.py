@@ -26,9 +26,13 @@ def test_monolithic_balance(cell, layer_runs, eps):
     assert res.converged and res.R_cell < 1e-6 and res.residual_network < 1e-6
     assert np.abs(res.residuals).max() < 1e-6
     sub = res.substrate
+    # u is the substrate's response to the forces on it, −f_S = f_C − r (r: the FA
+    # residuals, which R_cell bounds): exactly, and within G r of G f_C
+    g_r = sub.fa_displacements(res.residuals)
     np.testing.assert_allclose(
-        res.fa_displacements, sub.fa_displacements(res.fa_forces_cell), atol=1e-8
+        res.fa_displacements, sub.fa_displacements(res.fa_forces_cell) - g_r, atol=1e-12
     )
+    assert np.abs(g_r).max() < 0.1 * res.R_cell + 1e-12  # compliance ≤ 0.1 µm/nN
     # FA nodes sit at λX + u; the history starts at the rigid state and ends at R_cell
     lam = np.sqrt(1.0 + eps)
     x = res.atoms.positions[res.fa_indices, :2]
