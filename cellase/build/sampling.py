@@ -7,7 +7,7 @@ size ``radius / sqrt(2)`` that holds at most one sample per cell. The random
 numbers and the *k* candidate offsets around an active sample are computed
 with NumPy, a block of iterations at a time; the candidates are then tested in
 plain Python, each against a list, kept per grid cell, of the samples in the
-cell's neighbourhood (own cell first, then its four edge neighbours), stopping
+cell's neighbourhood (those of the cell and its four edge neighbours first), stopping
 at the first sample closer than the radius. Every random number comes from the
 one :class:`numpy.random.Generator` passed in, so the same generator state
 always gives the same points.
@@ -115,8 +115,8 @@ def poisson_disc(
     stride = ny + 2 * pad
     size = (nx + 2 * pad) * stride
     # near[c]: the samples (x, y) in the neighbourhood of cell c, those in c
-    # itself first, then those in its four edge neighbours (n_first[c] of them
-    # in all), then the rest: most candidates are rejected by the first one.
+    # itself and in its four edge neighbours first (n_first[c] of them), then
+    # the rest: most candidates are rejected by the first one.
     # occupant[c]: the sample in cell c, or None.
     n_first = [0] * size
     occupant: list = [None] * size
@@ -130,8 +130,11 @@ def poisson_disc(
         n_filled = [0] * size
     else:
         near = [()] * size
-    edge = [di * stride + dj for di, dj in _NEIGHBOURHOOD if abs(di) + abs(dj) == 1]
-    rest = [di * stride + dj for di, dj in _NEIGHBOURHOOD if abs(di) + abs(dj) > 1]
+    # the neighbourhood as flat offsets, the cell itself and its edge neighbours first
+    around = sorted(
+        ((di * stride + dj, abs(di) + abs(dj) < 2) for di, dj in _NEIGHBOURHOOD),
+        key=lambda o: not o[1],
+    )
 
     # samples relative to (xmin, ymin); `active` holds their indices
     px: list[float] = []
@@ -159,27 +162,16 @@ def poisson_disc(
                     if n_filled[h] == len(_NEIGHBOURHOOD):
                         near[h].remove(_EMPTY)
             occupant[g] = t
-            lst = near[g]
-            if lst:
-                lst.insert(0, t)
-            else:
-                near[g] = [t]
-            n_first[g] += 1
-            for h in edge:
+            for h, first in around:  # (the order in a list changes no result, only speed)
                 h += g
                 lst = near[h]
-                if lst:
+                if not lst:
+                    near[h] = [t]
+                elif first:
                     lst.insert(n_first[h], t)
                 else:
-                    near[h] = [t]
-                n_first[h] += 1
-            for h in rest:
-                h += g
-                lst = near[h]
-                if lst:
                     lst.append(t)
-                else:
-                    near[h] = [t]
+                n_first[h] += first
             active.append(len(px))
             px.append(x)
             py.append(y)
