@@ -222,6 +222,11 @@ class PatchNewton:
     n_factorizations, n_evaluations, n_modified : int
         Factorisations and evaluations of the union, and patch steps that
         took the modified Hessian.
+    n_failed : int
+        Patch steps whose line search found no decrease (warned about once,
+        at the end of :meth:`run`).
+    nodes : ndarray of int
+        After :meth:`run`: the global indices of the patches' nodes.
 
     Examples
     --------
@@ -417,6 +422,8 @@ class PatchNewton:
         """Relax the patches; the new positions (k, 3) of their nodes, in :attr:`nodes` order.
 
         Also sets :attr:`nodes`, the global indices of the patches' nodes.
+        Run it once per solver (it starts from and moves its own copy of the
+        positions).
         """
         pos = self.positions
         s = self._system(np.arange(len(self.todo)))
