@@ -77,6 +77,14 @@ def _tension(eps: NDArray, k: NDArray, r_a: NDArray, convention: str) -> NDArray
     return _prefactor(r_a, convention) * k * eps / r_a
 
 
+def _energy(eps: NDArray, k: NDArray, r_a: NDArray, convention: str) -> NDArray:
+    return 0.5 * _prefactor(r_a, convention) * k * eps * eps
+
+
+def _forces(d, r, eps, k, r_a, convention: str) -> NDArray:
+    return -(_tension(eps, k, r_a, convention) / r)[:, None] * d
+
+
 def _bonds(d: ArrayLike, r_a: ArrayLike, k_t: ArrayLike, k_c: ArrayLike):
     """(d, r_a, r, ε, K): bond vectors, zero-force and current lengths, strain, stiffness."""
     d = np.asarray(d, dtype=float)
@@ -131,7 +139,7 @@ def energy(
     ndarray, shape (m,)
     """
     d, r_a, r, eps, k = _bonds(d, r_a, k_t, k_c)
-    return 0.5 * _prefactor(r_a, convention) * k * eps * eps
+    return _energy(eps, k, r_a, convention)
 
 
 def tension(
@@ -165,7 +173,7 @@ def forces(
     ``f_j = −dE/dx_j = −T d/r``: a stretched bond pulls *j* towards *i*.
     """
     d, r_a, r, eps, k = _bonds(d, r_a, k_t, k_c)
-    return -(_tension(eps, k, r_a, convention) / r)[:, None] * d
+    return _forces(d, r, eps, k, r_a, convention)
 
 
 def energy_and_forces(
@@ -188,8 +196,7 @@ def energy_and_forces(
     (0.05, [[-1.0, -0.0]])
     """
     d, r_a, r, eps, k = _bonds(d, r_a, k_t, k_c)
-    e = 0.5 * _prefactor(r_a, convention) * k * eps * eps
-    return e, -(_tension(eps, k, r_a, convention) / r)[:, None] * d
+    return _energy(eps, k, r_a, convention), _forces(d, r, eps, k, r_a, convention)
 
 
 def bond_stiffness(

@@ -36,9 +36,9 @@ block (:mod:`cellase.substrate.fem`). One vocabulary of backends:
 ``"pardiso"``
     Intel MKL's PARDISO (:mod:`cellase.pardiso`, through ctypes; needs
     ``pip install mkl``): a supernodal Cholesky factorisation with a
-    nested-dissection ordering (sequential), the one for the Newton systems
-    of large monolayers (2,000 cells, 6.6 M DOFs: a refactorisation in 6 s
-    on 2 threads against QDLDL's 42–50 s; ``benchmarks/README.md``). It
+    nested-dissection ordering, run sequentially, the one for the Newton
+    systems of large monolayers (2,000 cells, 6.6 M DOFs: a refactorisation
+    in ≈ 5–6 s against QDLDL's 42–50 s; ``benchmarks/README.md``). It
     refuses a matrix that is not positive definite while factorising it, whatever
     ``check_pd``; its analysis is kept per pattern in a
     :class:`SymbolicCache`, as QDLDL's.
