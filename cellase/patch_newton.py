@@ -164,13 +164,12 @@ class _System:
     indices: NDArray
     indptr: NDArray
     diag: NDArray  # positions of the free block's diagonal in its data
+    node_group: NDArray  # group of each free node
+    dof_group: NDArray  # group of each free DOF
 
     @property
     def n_groups(self) -> int:
         return len(self.labels)
-
-    def node_group(self) -> NDArray:
-        return np.repeat(np.arange(self.n_groups), np.diff(self.starts))
 
 
 class PatchNewton:
@@ -318,6 +317,7 @@ class PatchNewton:
         indptr = np.zeros(m + 1, dtype=pattern.indptr.dtype)
         np.cumsum(np.bincount(row[keep], minlength=m), out=indptr[1:])
         diag = np.flatnonzero(indices == row[keep])
+        node_group = np.repeat(np.arange(len(labels)), np.diff(starts))
         return _System(
             nodes=nodes,
             n_free=n_free,
@@ -332,6 +332,8 @@ class PatchNewton:
             indices=indices,
             indptr=indptr,
             diag=diag,
+            node_group=node_group,
+            dof_group=np.repeat(node_group, 2),
         )
 
     def _evaluate(self, s: _System, xy: NDArray) -> tuple[NDArray, NDArray]:
@@ -356,22 +358,27 @@ class PatchNewton:
         node = (f.reshape(-1, 2) ** 2).sum(axis=1)
         return np.sqrt(np.maximum.reduceat(node, s.starts[:-1]))
 
-    def _hessian(self, s: _System, xy: NDArray, modified_groups: NDArray) -> sp.csc_matrix:
-        """The shifted free block, modified for the groups *modified_groups* (bool)."""
-        d = bond_vectors(xy, s.i, s.j)
-        k = law.bond_stiffness(d, *s.law_args, modified=False)
+    def _hessian(
+        self, s: _System, d: NDArray, k_exact: NDArray, modified_groups: NDArray
+    ) -> sp.csc_matrix:
+        """The shifted free block, modified for the groups *modified_groups* (bool).
+
+        *d* and *k_exact* are the bond vectors and exact bond stiffnesses at
+        the current positions.
+        """
+        k = k_exact
         mod = modified_groups[s.owner]
         if mod.any():
             r_a, k_t, k_c, convention = s.law_args
+            k = k_exact.copy()
             k[mod] = law.bond_stiffness(
                 d[mod], r_a[mod], k_t[mod], k_c[mod], convention, modified=True
             )
         data = s.pattern.assemble(k).data[s.take]
-        dof_group = np.repeat(np.arange(s.n_groups), 2 * np.diff(s.starts))
         diag = np.abs(data[s.diag])
         mean = self._group_sum(s, diag) / (2 * np.diff(s.starts))
         scale = np.maximum(mean, np.finfo(float).tiny)
-        data[s.diag] += self.shift * scale[dof_group]
+        data[s.diag] += self.shift * scale[s.dof_group]
         m = 2 * s.n_free
         # CSR of a symmetric matrix is its CSC
         return sp.csc_matrix((data, s.indices, s.indptr), shape=(m, m))
@@ -385,30 +392,31 @@ class PatchNewton:
         else:  # always the exact Hessian (the inactive groups': any PSD block will do)
             try_exact = np.zeros(s.n_groups, bool)
             use_mod = ~active
-        fac = self._factor(s, xy, use_mod)
+        d = bond_vectors(xy, s.i, s.j)
+        k_exact = law.bond_stiffness(d, *s.law_args, modified=False)
+        fac = self._factor(s, d, k_exact, use_mod)
         if try_exact.any():
-            dof_group = np.repeat(np.arange(s.n_groups), 2 * np.diff(s.starts))
-            piv = fac.pivots() if fac is not None else None
-            bad = np.zeros(s.n_groups, bool)
-            if piv is None:  # a zero pivot
-                bad = try_exact.copy()
+            if fac is None:  # a zero pivot: no patch's exact Hessian is taken
+                bad = try_exact
             else:
-                bad[dof_group[~(piv > 0.0)]] = True
-                bad &= try_exact
+                nonpositive = np.bincount(s.dof_group, ~(fac.pivots() > 0.0), s.n_groups)
+                bad = try_exact & (nonpositive > 0)
             if bad.any():
                 self._skip_exact[s.labels[bad]] = True
-                fac = self._factor(s, xy, use_mod | bad, refuse=False)
+                fac = self._factor(s, d, k_exact, use_mod | bad, refuse=False)
             self.n_modified += int(np.count_nonzero(bad))
         went_back = active & skip if self.modified else active
         self._skip_exact[s.labels[active & skip]] = False
         self.n_modified += int(np.count_nonzero(went_back))
         p = fac.solve(f)
-        p[np.repeat(~active, 2 * np.diff(s.starts))] = 0.0
+        p[~active[s.dof_group]] = 0.0
         return p
 
-    def _factor(self, s: _System, xy: NDArray, modified_groups: NDArray, refuse: bool = True):
+    def _factor(
+        self, s: _System, d: NDArray, k_exact: NDArray, modified_groups: NDArray, refuse=True
+    ):
         """Factorise the free block; None at a zero pivot while trying exact Hessians."""
-        a = self._hessian(s, xy, modified_groups)
+        a = self._hessian(s, d, k_exact, modified_groups)
         self.n_factorizations += 1
         try:
             return factorize(a, self.solver, check_pd=False, symbolic=self._symbolic)
@@ -446,7 +454,7 @@ class PatchNewton:
             node_step = np.sqrt((p.reshape(-1, 2) ** 2).sum(axis=1))
             largest = np.maximum.reduceat(node_step, s.starts[:-1])
             cap = np.where(largest > self.maxstep, self.maxstep / np.maximum(largest, 1e-300), 1.0)
-            node_group = s.node_group()
+            node_group = s.node_group
             p = (p.reshape(-1, 2) * cap[node_group][:, None]).ravel()
             slope = -self._group_sum(s, f * p)
             f_norm = np.sqrt(self._group_sum(s, f * f))
