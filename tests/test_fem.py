@@ -343,8 +343,7 @@ def test_neohookean_rim_crease_converges(solver):
     local relaxation of the crease (nonlinear elimination) it converges in
     ~35 iterations over 3 increments.
     """
-    if solver == "cholmod":
-        pytest.importorskip("sksparse.cholmod")
+    need_backend(solver)
     kw = dict(h=0.5, growth_distance=1.0, center=(0.0, 0.0), solver=solver)
     pos, angles = [[-25.631, 40.320], [-25.644, 40.061]], [-1.121, -0.952]
     u = np.array([[1.009, -1.707], [1.086, -1.686]])
